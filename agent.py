@@ -1,0 +1,94 @@
+"""`Agent`: the thesis's agent class (chapter 5.3) with a compact replay memory.
+
+The thesis kept a Python list of dicts of whole stacks (about 56 KB per transition, O(n)
+`pop(0)`); here every frame is stored once in a preallocated circular buffer (`ReplayMemory`).
+Epsilon is a pure function of the step counter, so a resumed run continues the same schedule.
+"""
+import numpy as np
+
+from network import DeepQNetwork
+from replay_memory import ReplayMemory
+
+
+class Agent:
+    def __init__(self, total_action, learning_rate=0.00025, input_dimension=(4, 84, 84),
+                 batch_size=32, discount_factor=0.99, memory_size=1024, epsilon=1.0,
+                 epsilon_decay=9e-7, load_path=None, config=None, frame_dtype=np.uint8,
+                 seed=None):
+        from config import Config
+        config = (config or Config()).replace(
+            learning_rate=learning_rate, batch_size=batch_size, discount_factor=discount_factor,
+            memory_size=memory_size, epsilon=epsilon, epsilon_decay=epsilon_decay)
+        self.config = config
+        self.total_action = int(total_action)
+        self.learning_rate = learning_rate
+        self.input_dimension = tuple(input_dimension)
+        self.discount_factor = discount_factor
+        self.epsilon_start = epsilon
+        self.epsilon = epsilon
+        self.epsilon_decay = epsilon_decay
+        self.load_path = load_path
+        self.batch_size = batch_size
+        self.memory_size = memory_size
+        self.rng = np.random.default_rng(seed)
+        stacked = config.frame_stack > 1
+        frame_shape = self.input_dimension[1:] if stacked else self.input_dimension
+        self.memory = ReplayMemory(memory_size, frame_shape, frame_dtype,
+                                   config.frame_stack, self.rng)
+        self.step_count = 0  # environment steps taken while training
+        self.training_count = 0  # calls of learn()
+        self.last_loss = float("nan")
+        self.networks = DeepQNetwork(self.total_action, learning_rate=learning_rate,
+                                     input_dimension=self.input_dimension, batch_size=batch_size,
+                                     discount_factor=discount_factor, load_path=load_path,
+                                     config=config, input_dtype=np.dtype(frame_dtype).name)
+
+    def _newest_frame(self, state):
+        return state[-1] if self.config.frame_stack > 1 else state
+
+    def store_transition(self, state, action, reward, next, terminate, truncated=False,
+                         episode_end=None):
+        """Remember one step. Only `next`'s newest frame is written (and `state`'s at an
+        episode's first step): the stacks are rebuilt from the frames when sampled.
+        `terminate` stops bootstrapping (a lost life may count); `episode_end`, by default
+        terminate or truncated, says the game itself is over."""
+        if not self.memory.episode_open:
+            self.memory.start_episode(self._newest_frame(state))
+        end = (terminate or truncated) if episode_end is None else episode_end
+        self.memory.add(action, reward, self._newest_frame(next), terminate, end)
+
+    def choose_action(self, state, testing=False):
+        """Epsilon-greedy; epsilon_test (0.05 in the thesis) when testing."""
+        epsilon = self.config.epsilon_test if testing else self.epsilon
+        if self.rng.random() <= epsilon:
+            return int(self.rng.integers(self.total_action))
+        return self.max_q(state)
+
+    def max_q(self, state):
+        """The greedy action, ties broken at random (thesis figure 5.19)."""
+        q_values = self.networks.predict(state)
+        best = np.flatnonzero(q_values == q_values.max())
+        return int(best[0] if best.size == 1 else self.rng.choice(best))
+
+    def epsilon_at(self, steps):
+        return max(self.config.epsilon_min, self.epsilon_start - self.epsilon_decay * steps)
+
+    def update_epsilon(self):
+        """One step of the thesis's linear decay to its floor, derived from the step count."""
+        self.step_count += 1
+        self.epsilon = self.epsilon_at(self.step_count)
+
+    def sample_exp_batch(self):
+        return self.memory.sample(self.batch_size)
+
+    def learn(self):
+        """One training step on a sampled minibatch; syncs the target network on schedule."""
+        self.training_count += 1
+        self.last_loss = self.networks.train(self.sample_exp_batch(), self.networks.target_model)
+        if self.training_count % self.config.target_update_every == 0:
+            self.networks.update_target()
+        return self.last_loss
+
+    def ready_to_learn(self):
+        return (len(self.memory) >= max(self.config.learn_start, self.batch_size)
+                and self.step_count % self.config.train_every == 0)

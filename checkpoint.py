@@ -1,0 +1,207 @@
+"""Checkpoints: one `.h5` that is a complete Keras model plus the agent's state beside it.
+
+`keras.models.load_model(path, compile=False)` on the file gives the online network alone.
+The group `dqn_agent` in the same file holds the rest: settings, counters, epsilon, target
+weights, optimizer variables, the NumPy RNG state and a CRC32 over every array. The replay
+memory goes to a sibling `<name>.replay.npz` (plain arrays, no pickle).
+
+Every write goes to a temporary file that is fsynced and then renamed over the old one, so a
+crash at any moment leaves the previous checkpoint whole. `inspect` and the checks in it use h5py
+only (no TensorFlow), so a bad file is refused at once.
+"""
+import json
+import logging
+import os
+import zlib
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from config import VERSION, Config
+from errors import UserError
+
+GROUP = "dqn_agent"
+FORMAT = 1
+ALLOWED_MODULES = ("keras", "keras.layers", "keras.initializers", "keras.regularizers",
+                   "keras.src", "builtins")
+
+
+def replay_path(path):
+    path = Path(path)
+    return path.with_name(path.stem + ".replay.npz")
+
+
+def _fsync_rename(tmp, path):
+    with open(tmp, "rb+") as handle:
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+    directory = os.open(Path(path).parent, os.O_RDONLY)
+    try:
+        os.fsync(directory)
+    finally:
+        os.close(directory)
+
+
+def _checksum(handle):
+    """CRC32 over the model's weights and the agent group's arrays, in a fixed order."""
+    names = []
+    for root in ("model_weights", GROUP):
+        if root in handle:
+            handle[root].visit(lambda name, root=root: names.append(f"{root}/{name}"))
+    crc = 0
+    for name in sorted(names):
+        item = handle[name]
+        if isinstance(item, h5py.Dataset):
+            crc = zlib.crc32(name.encode(), crc)
+            crc = zlib.crc32(np.ascontiguousarray(item[()]).tobytes(), crc)
+    return crc
+
+
+def _write_arrays(group, name, arrays):
+    sub = group.create_group(name)
+    for i, array in enumerate(arrays):
+        sub.create_dataset(f"{i:04d}", data=np.asarray(array))
+
+
+def _read_arrays(group, name):
+    sub = group[name]
+    return [sub[key][()] for key in sorted(sub)]
+
+
+def save(path, agent, state, with_replay=False):
+    """Write `agent` (and `state`: run counters such as episode, best_mean) to `path`."""
+    path = Path(path)
+    save_id = f"{agent.step_count}-{os.getpid()}-{np.random.default_rng().integers(1 << 62)}"
+    if with_replay:
+        tmp_replay = replay_path(path).with_suffix(".partial")
+        with open(tmp_replay, "wb") as handle:
+            np.savez(handle, save_id=np.array(save_id), **agent.memory.state_dict())
+        _fsync_rename(tmp_replay, replay_path(path))
+    tmp = path.with_name(path.stem + ".partial.h5")
+    logging.getLogger("absl").setLevel(logging.ERROR)  # Keras calls .h5 "legacy"; it is our format
+    agent.networks.model.save(tmp)
+    networks = agent.networks
+    with h5py.File(tmp, "a") as handle:
+        group = handle.create_group(GROUP)
+        meta = {
+            "format": FORMAT, "version": VERSION, "env_id": agent.config.env_id,
+            "input_dimension": list(agent.input_dimension), "total_action": agent.total_action,
+            "frame_dtype": agent.memory.frames.dtype.name, "step_count": agent.step_count,
+            "training_count": agent.training_count, "epsilon": agent.epsilon,
+            "save_id": save_id, "replay_saved": bool(with_replay), **state,
+        }
+        group.attrs["meta"] = json.dumps(meta)
+        group.attrs["settings"] = agent.config.to_json()
+        group.attrs["rng"] = json.dumps(agent.rng.bit_generator.state)
+        _write_arrays(group, "target_weights", networks.target_model.get_weights())
+        _write_arrays(group, "optimizer", [v.numpy() for v in networks.optimizer.variables])
+        group.attrs["crc32"] = _checksum(handle)
+        group.attrs["complete"] = True
+    _fsync_rename(tmp, path)
+    return path
+
+
+def _refuse(path, why):
+    raise UserError(f"{path}: {why}")
+
+
+def _check_layers(path, model_config):
+    """Nothing in a checkpoint may run code: only Keras's own classes, no Lambda layers."""
+    def walk(node):
+        if isinstance(node, dict):
+            if node.get("class_name") == "Lambda" or (
+                    "module" in node and node["module"] and
+                    not str(node["module"]).startswith(ALLOWED_MODULES)):
+                _refuse(path, f"refused: it names code to run ({node.get('class_name')} from "
+                              f"{node.get('module')}); only plain Keras layers are loaded")
+            for value in node.values():
+                walk(value)
+        elif isinstance(node, list):
+            for value in node:
+                walk(value)
+    walk(model_config)
+
+
+def inspect(path):
+    """Verify a checkpoint file and return its metadata, settings (a Config) and file path.
+    Every problem is a UserError with a one-line message."""
+    path = Path(path)
+    if not path.exists():
+        _refuse(path, "no such checkpoint file; give the path of a checkpoint.h5 or *_best.h5")
+    if path.is_dir():
+        _refuse(path, "is a folder; give the checkpoint file inside it, e.g. checkpoint.h5")
+    try:
+        handle = h5py.File(path, "r")
+    except OSError:
+        _refuse(path, "not a readable HDF5 file (truncated or not a checkpoint); "
+                      "use an earlier checkpoint or start a new run")
+    with handle:
+        if GROUP not in handle or "model_config" not in handle.attrs:
+            _refuse(path, "not a checkpoint of this tool (no agent state in it)")
+        group = handle[GROUP]
+        if not group.attrs.get("complete", False):
+            _refuse(path, "incomplete checkpoint (the write was interrupted); use an earlier one")
+        try:
+            meta = json.loads(group.attrs["meta"])
+            settings = Config.from_json(group.attrs["settings"])
+            model_config = json.loads(handle.attrs["model_config"])
+            crc = _checksum(handle)
+        except UserError:
+            raise
+        except Exception as error:  # any damage inside the file
+            _refuse(path, f"damaged checkpoint ({type(error).__name__}); use an earlier one")
+        if crc != int(group.attrs["crc32"]):
+            _refuse(path, "checksum mismatch: the file is damaged; use an earlier checkpoint")
+        if meta.get("format") != FORMAT:
+            _refuse(path, f"checkpoint format {meta.get('format')} (tool version "
+                          f"{meta.get('version')}); this tool reads format {FORMAT}")
+        _check_layers(path, model_config)
+    return meta, settings
+
+
+def check_fits(path, meta, input_dimension, total_action, env_id):
+    saved = (tuple(meta["input_dimension"]), meta["total_action"])
+    here = (tuple(input_dimension), total_action)
+    if saved != here:
+        raise UserError(f"{path}: the checkpoint takes states {saved[0]} and has {saved[1]} actions "
+                        f"({meta['env_id']}), but {env_id} gives states {here[0]} with "
+                        f"{here[1]} actions; use a checkpoint made for {env_id}")
+
+
+def restore(path, agent, meta, with_replay=True):
+    """Load weights, target, optimizer, counters, RNG and (if saved and matching) the replay.
+    Returns a note about the replay for the log."""
+    import keras
+    with keras.saving.custom_object_scope({}):
+        loaded = keras.models.load_model(path, compile=False, safe_mode=True)
+    networks = agent.networks
+    shapes = [w.shape for w in networks.model.get_weights()]
+    if [w.shape for w in loaded.get_weights()] != shapes:
+        raise UserError(f"{path}: its network's layers do not match the settings stored with it")
+    networks.model.set_weights(loaded.get_weights())
+    with h5py.File(path, "r") as handle:
+        group = handle[GROUP]
+        networks.target_model.set_weights(_read_arrays(group, "target_weights"))
+        optimizer_values = _read_arrays(group, "optimizer")
+        if len(optimizer_values) != len(networks.optimizer.variables):
+            raise UserError(f"{path}: optimizer state does not fit (optimizer setting changed?)")
+        for variable, value in zip(networks.optimizer.variables, optimizer_values):
+            variable.assign(value)
+        agent.rng.bit_generator.state = json.loads(group.attrs["rng"])
+    agent.step_count = int(meta["step_count"])
+    agent.training_count = int(meta["training_count"])
+    agent.epsilon = agent.epsilon_at(agent.step_count)
+    if not with_replay:
+        return None
+    replay = replay_path(path)
+    if not meta.get("replay_saved") or not replay.exists():
+        return "replay memory not saved with this checkpoint: it starts empty"
+    with np.load(replay, allow_pickle=False) as arrays:
+        if str(arrays["save_id"]) != meta["save_id"]:
+            return f"{replay.name} belongs to another save: replay memory starts empty"
+        try:
+            agent.memory.load_state_dict(arrays)
+        except ValueError as error:
+            return f"{replay.name} not used ({error}): replay memory starts empty"
+    return f"replay memory restored: {len(agent.memory):,} transitions"

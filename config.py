@@ -1,0 +1,173 @@
+"""Settings of a run and the named presets.
+
+Every constant of the thesis (figure 5.21 and chapter 5.4) is a field of `Config`, under the
+thesis's own name where it has one. A preset is a `Config` with some fields changed; the command
+line changes any field with `--set KEY=VALUE`. Nothing here imports TensorFlow.
+"""
+import dataclasses
+import json
+from dataclasses import dataclass, field, fields
+
+from errors import UserError
+
+VERSION = "0.1.0"
+
+
+@dataclass
+class Config:
+    """One run's settings. Steps are environment steps (agent decisions) unless a name says
+    otherwise; `target_update_every` counts training steps, as the thesis does."""
+
+    env_id: str = "MsPacmanDeterministic-v4"  # thesis ENV_ID; an alias of ALE/MsPacman-v5
+    # --- network (DeepQNetwork)
+    network: str = "thesis_cnn"  # thesis_cnn | mlp
+    hidden_units: tuple = (512,)  # dense layers after the convolutions (or of the MLP)
+    dueling: bool = False  # value + advantage - mean(advantage) head
+    learning_rate: float = 0.00025  # thesis ALPHA
+    optimizer: str = "rmsprop"  # rmsprop | adam
+    loss: str = "mse"  # mse | huber
+    grad_clip_norm: float = 0.0  # 0 = off
+    double_dqn: bool = False  # argmax from the online net, value from the target net
+    epochs: int = 1  # gradient steps on each sampled batch (thesis table 6.1, case B: 100)
+    precision: str = "float32"  # float32 | mixed_bfloat16
+    # --- agent
+    discount_factor: float = 0.99  # thesis GAMMA
+    batch_size: int = 32  # thesis BATCH_SIZE
+    memory_size: int = 1024  # thesis MEMORY_SIZE (transitions)
+    epsilon: float = 1.0  # thesis EPSILON, the starting value
+    epsilon_decay: float = 9e-7  # thesis EPSILON_DECAY, subtracted every step
+    epsilon_min: float = 0.1  # the thesis's floor in update_epsilon
+    epsilon_test: float = 0.05  # choose_action(testing=True)
+    learn_start: int = 200  # memory size before learning starts
+    train_every: int = 4  # learn every N steps
+    target_update_every: int = 500  # training steps between target syncs
+    # --- environment and preprocessing
+    frame_stack: int = 4  # INPUT_DIMS[0]
+    frame_size: int = 84  # IMG_SIZE
+    crop_top: int = -1  # first kept row of the 210-row frame; -1 = the game's default
+    crop_bottom: int = -1  # row after the last kept one; -1 = the game's default
+    clip_rewards: bool = True  # the thesis clips rewards (sign) before storing them
+    life_loss_terminal: bool = False  # a lost life ends the learning target, not the game
+    watchdog_steps: int = 1000  # restart an episode whose frames stay unchanged this long
+    # --- schedule
+    max_episodes: int = 50000  # thesis MAX_EPISODE; --steps / --episodes limit one invocation
+    eval_every: int = 10000  # steps between evaluations; 0 = never
+    eval_episodes: int = 0  # episodes per evaluation; 0 = use eval_frames
+    eval_frames: int = 140000  # the thesis's evaluation budget (figure 5.43)
+    plot_every: int = 100  # episodes between plots; 0 = only at the end
+    checkpoint_every: int = 10000  # steps between checkpoints
+    save_replay: bool = True  # write the replay memory beside the checkpoint
+    tensorboard: bool = True
+    seed: int = -1  # -1 = draw one and record it
+    deterministic: bool = False  # op determinism (slower): equal runs for equal seeds
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)
+
+    def to_json(self):
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text):
+        data = json.loads(text)
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise UserError(f"checkpoint has settings this version does not know: {', '.join(unknown)}")
+        for name in ("hidden_units",):
+            if name in data:
+                data[name] = tuple(data[name])
+        return validate(cls(**data))
+
+
+PRESETS = {
+    # The thesis's constants (figure 5.21, chapter 5.4).
+    "thesis": Config(),
+    # Mnih et al. 2015 (Nature), on the modern v5 protocol.
+    "nature": Config(
+        env_id="ALE/MsPacman-v5", memory_size=1_000_000, learn_start=50_000, loss="huber",
+        target_update_every=2_500, life_loss_terminal=True, eval_every=250_000,
+        eval_episodes=30, checkpoint_every=100_000,
+    ),
+    # A quick classic-control sanity run (tests, first contact with the tool).
+    "cartpole": Config(
+        env_id="CartPole-v1", network="mlp", hidden_units=(64, 64), optimizer="adam",
+        learning_rate=1e-3, batch_size=64, memory_size=50_000, learn_start=1_000,
+        epsilon_decay=0.95 / 10_000, epsilon_min=0.05, epsilon_test=0.0, train_every=1,
+        target_update_every=250, frame_stack=1, clip_rewards=False, watchdog_steps=0,
+        eval_every=0, eval_episodes=10, checkpoint_every=10_000, double_dqn=True,
+        max_episodes=1_000,
+    ),
+}
+
+CHOICES = {
+    "network": ("thesis_cnn", "mlp"),
+    "optimizer": ("rmsprop", "adam"),
+    "loss": ("mse", "huber"),
+    "precision": ("float32", "mixed_bfloat16"),
+}
+POSITIVE = ("learning_rate", "batch_size", "memory_size", "train_every", "target_update_every",
+            "frame_stack", "frame_size", "epochs", "checkpoint_every", "max_episodes")
+NON_NEGATIVE = ("epsilon_decay", "learn_start", "watchdog_steps", "eval_every", "eval_episodes",
+                "eval_frames", "plot_every", "grad_clip_norm")
+UNIT_INTERVAL = ("discount_factor", "epsilon", "epsilon_min", "epsilon_test")
+
+
+def _parse_value(name, kind, text):
+    try:
+        if kind is bool:
+            lowered = text.lower()
+            if lowered in ("1", "true", "yes", "on"):
+                return True
+            if lowered in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if kind is tuple:
+            return tuple(int(part) for part in text.split(",") if part.strip())
+        if kind is int:
+            return int(float(text)) if float(text).is_integer() else int(text)
+        return kind(text)
+    except ValueError:
+        raise UserError(f"--set {name}={text}: expected {kind.__name__}") from None
+
+
+def apply_overrides(config, assignments):
+    """`assignments` is a list of 'key=value' strings from --set."""
+    types = {f.name: type(f.default) for f in fields(Config)}
+    changes = {}
+    for item in assignments:
+        name, sep, text = item.partition("=")
+        if not sep:
+            raise UserError(f"--set {item}: write KEY=VALUE, for example --set learning_rate=0.001")
+        if name not in types:
+            raise UserError(f"--set {name}: unknown setting; known: {', '.join(sorted(types))}")
+        changes[name] = _parse_value(name, types[name], text)
+    return validate(config.replace(**changes))
+
+
+def validate(config):
+    for name, allowed in CHOICES.items():
+        if getattr(config, name) not in allowed:
+            raise UserError(f"{name}={getattr(config, name)}: choose one of {', '.join(allowed)}")
+    for name in POSITIVE:
+        if not getattr(config, name) > 0:
+            raise UserError(f"{name}={getattr(config, name)}: must be greater than 0")
+    for name in NON_NEGATIVE:
+        if getattr(config, name) < 0:
+            raise UserError(f"{name}={getattr(config, name)}: must not be negative")
+    for name in UNIT_INTERVAL:
+        if not 0 <= getattr(config, name) <= 1:
+            raise UserError(f"{name}={getattr(config, name)}: must be between 0 and 1")
+    if not config.hidden_units or min(config.hidden_units) <= 0:
+        raise UserError(f"hidden_units={config.hidden_units}: give positive sizes, e.g. 256,256")
+    if config.batch_size > config.memory_size:
+        raise UserError(f"batch_size={config.batch_size} is larger than memory_size={config.memory_size}")
+    if config.eval_every and not (config.eval_episodes or config.eval_frames):
+        raise UserError("eval_every is set but eval_episodes and eval_frames are both 0")
+    return config
+
+
+def preset(name):
+    if name not in PRESETS:
+        raise UserError(f"--config {name}: unknown preset; choose one of {', '.join(PRESETS)}")
+    return PRESETS[name]

@@ -1,0 +1,110 @@
+"""Making Gymnasium environments: id checks, the thesis's old Atari ids, the watchdog.
+
+Imports Gymnasium and ALE only, never TensorFlow, so bad ids fail fast.
+"""
+import difflib
+import functools
+import re
+
+import gymnasium as gym
+import numpy as np
+
+from errors import UserError
+from preprocessing import GAME_CROPS, FramePipeline, preprocess, vector_frame
+
+_DETERMINISTIC_V4 = re.compile(r"^(?P<game>[A-Za-z]+)Deterministic-v4$")
+
+
+def _register_ale():
+    try:
+        import ale_py
+    except ImportError:  # Atari ids then simply stay unknown
+        return
+    gym.register_envs(ale_py)
+
+
+def resolve_env_id(env_id):
+    """(gymnasium id, make kwargs, note for the log). `XDeterministic-v4`, gone from ale-py
+    0.12, meant frameskip 4 without sticky actions: it maps to `ALE/X-v5` with exactly that."""
+    if not env_id:
+        raise UserError("no environment id given: pass --env, for example --env ALE/MsPacman-v5")
+    _register_ale()
+    match = _DETERMINISTIC_V4.match(env_id)
+    if match and env_id not in gym.registry:
+        target = f"ALE/{match['game']}-v5"
+        if target in gym.registry:
+            kwargs = {"frameskip": 4, "repeat_action_probability": 0.0}
+            return target, kwargs, (f"{env_id} is no longer registered; using {target} with "
+                                    f"frameskip=4, repeat_action_probability=0 (what it meant)")
+    if env_id not in gym.registry:
+        close = difflib.get_close_matches(env_id, list(gym.registry), n=3, cutoff=0.5)
+        hint = f"; did you mean {', '.join(close)}?" if close else "; see gymnasium.pprint_registry()"
+        raise UserError(f"unknown environment id {env_id!r}{hint}")
+    return env_id, {}, None
+
+
+def is_atari(gym_id):
+    return gym.registry[gym_id].entry_point == "ale_py.env:AtariEnv"
+
+
+class Watchdog(gym.Wrapper):
+    """Truncates an episode whose observation has not changed for `limit` steps (the thesis's
+    activity diagram restarts such an episode)."""
+
+    def __init__(self, env, limit):
+        super().__init__(env)
+        self.limit = limit
+        self.unchanged = 0
+        self.last = None
+
+    def reset(self, **kwargs):
+        observation, info = self.env.reset(**kwargs)
+        self.unchanged, self.last = 0, observation
+        return observation, info
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        self.unchanged = self.unchanged + 1 if np.array_equal(observation, self.last) else 0
+        self.last = observation
+        if self.unchanged >= self.limit and not terminated:
+            truncated = True
+            info = {**info, "watchdog": True}
+        return observation, reward, terminated, truncated, info
+
+
+def make_env(config, render_mode=None):
+    """The environment and the pipeline that turns its observations into states."""
+    gym_id, kwargs, _ = resolve_env_id(config.env_id)
+    atari = is_atari(gym_id)
+    if atari:
+        kwargs = {**kwargs, "obs_type": "grayscale"}  # ALE's own grey: no RGB conversion per step
+    env = gym.make(gym_id, render_mode=render_mode, **kwargs)
+    if not isinstance(env.action_space, gym.spaces.Discrete):
+        env.close()
+        raise UserError(f"{config.env_id} has a {type(env.action_space).__name__} action space; DQN "
+                        f"needs discrete actions (for CarRacing use the car_racing configuration)")
+    if config.watchdog_steps:
+        env = Watchdog(env, config.watchdog_steps)
+    return env, make_pipeline(config, env, atari)
+
+
+def make_pipeline(config, env, atari):
+    shape = env.observation_space.shape
+    if atari:
+        top, bottom = GAME_CROPS.get(env.unwrapped.spec.kwargs.get("game"), (0, None))
+        top = top if config.crop_top < 0 else config.crop_top
+        bottom = bottom if config.crop_bottom < 0 else config.crop_bottom
+        frame_fn = functools.partial(preprocess, size=config.frame_size, crop=(top, bottom))
+        return FramePipeline(frame_fn, config.frame_stack, (config.frame_size,) * 2, np.uint8)
+    if len(shape) != 1:
+        raise UserError(f"{config.env_id}: observations of shape {shape} are neither an ALE screen "
+                        f"nor a vector; this tool handles those two")
+    if config.network != "mlp":
+        raise UserError(f"{config.env_id} gives vector observations: use --set network=mlp "
+                        f"(or --config cartpole)")
+    return FramePipeline(vector_frame, config.frame_stack, shape, np.float32)
+
+
+def describe(config):
+    """The log line about an aliased id, or None."""
+    return resolve_env_id(config.env_id)[2]

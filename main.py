@@ -1,0 +1,263 @@
+"""Train, resume, evaluate and plot a Deep Q-Network agent (the thesis's main.py).
+
+    python main.py                                  # the thesis's run on Ms. Pac-Man
+    python main.py --steps 2000                     # 2,000 env steps, then checkpoint
+    python main.py --load checkpoints/RUN/checkpoint.h5 --steps 1000   # continue it
+    python main.py --load checkpoints/RUN/checkpoint.h5 --evaluate 10  # test it
+    python main.py plot checkpoints/RUN             # redraw the plots from log.csv
+
+Every user mistake is one line on stderr and exit code 2; it is detected before TensorFlow is
+imported wherever possible.
+"""
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from config import apply_overrides, preset, validate
+from errors import UserError
+from preprocessing import preprocess, shift  # noqa: F401  (the thesis's names live here too)
+
+ARCHITECTURE = ("network", "hidden_units", "dueling", "frame_stack", "frame_size", "optimizer")
+
+
+def parse_args(argv):
+    parser = argparse.ArgumentParser(
+        prog="main.py", description="Deep Q-Network training on Gymnasium environments.",
+        epilog="Subcommand: `main.py plot RUN_DIR` redraws a run's plots.")
+    parser.add_argument("--env", help="Gymnasium id (default: the preset's, the thesis's "
+                                      "MsPacmanDeterministic-v4)")
+    parser.add_argument("--config", help="preset: thesis (default), nature, cartpole")
+    parser.add_argument("--steps", type=int, default=0, help="N more env steps in this run")
+    parser.add_argument("--episodes", type=int, default=0, help="N more episodes in this run")
+    parser.add_argument("--seed", type=int, help="seed for networks, env and exploration")
+    parser.add_argument("--run-dir", help="run folder (default checkpoints/<env>-<time>, or the "
+                                          "checkpoint's folder with --load)")
+    parser.add_argument("--load", help="checkpoint .h5 to resume (or to evaluate)")
+    parser.add_argument("--evaluate", type=int, default=0, metavar="N",
+                        help="play N test episodes with --load's checkpoint and exit")
+    parser.add_argument("--json", action="store_true", help="last stdout line: a JSON summary")
+    parser.add_argument("--video", action="store_true", help="record evaluation episodes (mp4)")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="change settings, e.g. --set learning_rate=0.001 epochs=100")
+
+    def error(message):  # argparse's own errors: one line, exit 2
+        raise UserError(f"{message} (see python main.py --help)")
+    parser.error = error
+    args = parser.parse_args(argv)
+    for name in ("steps", "episodes", "evaluate"):
+        if getattr(args, name) < 0:
+            raise UserError(f"--{name} {getattr(args, name)}: must not be negative")
+    if args.steps and args.episodes:
+        raise UserError("give --steps or --episodes, not both")
+    if args.evaluate and not args.load:
+        raise UserError("--evaluate needs --load PATH: the checkpoint to test")
+    return args
+
+
+def resolve_config(args):
+    """(config, checkpoint metadata or None) from the preset or the checkpoint, then --set."""
+    meta = None
+    if args.load:
+        import checkpoint
+        if args.config:
+            raise UserError("--config cannot be combined with --load: the checkpoint's settings "
+                            "are used (change them with --set)")
+        meta, config = checkpoint.inspect(args.load)
+        changed = {item.partition("=")[0] for item in args.set} & set(ARCHITECTURE)
+        if changed:
+            raise UserError(f"--set {', '.join(sorted(changed))}: cannot change the network of "
+                            f"a checkpoint; start a new run instead")
+    else:
+        config = preset(args.config or "thesis")
+    if args.env:
+        config = config.replace(env_id=args.env)
+    if args.seed is not None:
+        config = config.replace(seed=args.seed)
+    config = apply_overrides(config, args.set)
+    if config.seed < 0:
+        config = config.replace(seed=int.from_bytes(os.urandom(3), "little"))
+    return validate(config), meta
+
+
+def writable_run_dir(args, config):
+    if args.run_dir:
+        run_dir = Path(args.run_dir)
+    elif args.load:
+        run_dir = Path(args.load).parent
+    else:
+        slug = config.env_id.replace("/", "_")
+        run_dir = Path("checkpoints") / f"{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=run_dir):
+            pass
+    except OSError as error:
+        raise UserError(f"run folder {run_dir} is not writable ({error.strerror}); "
+                        f"choose another with --run-dir") from None
+    return run_dir
+
+
+def available_memory():
+    try:
+        with open("/proc/meminfo") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+
+
+def replay_bytes(config, pipeline):
+    frame = pipeline.frame_dtype.itemsize
+    for size in pipeline.frame_shape:
+        frame *= size
+    return config.memory_size * (frame + 4 + 4 + 3)  # frame, action, reward, 3 flags
+
+
+def check_memory(config, pipeline):
+    needed, free = replay_bytes(config, pipeline), available_memory()
+    per = needed / config.memory_size
+    print(f"replay memory: {config.memory_size:,} transitions, {needed / 1e9:.3g} GB "
+          f"({per:,.0f} bytes each)", flush=True)
+    if needed > free:
+        raise UserError(f"replay memory needs {needed / 1e9:.2f} GB but only {free / 1e9:.2f} GB "
+                        f"is free; lower memory_size (--set memory_size=...)")
+
+
+def quiet_tensorflow():
+    """Import TensorFlow without its start-up banner: TF_CPP_MIN_LOG_LEVEL set from inside the
+    process does not silence it, so stderr is closed for the import alone."""
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+    import logging
+    logging.getLogger("absl").setLevel(logging.ERROR)
+    saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 2)
+    try:
+        import keras  # noqa: F401
+        import tensorflow as tf
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+    tf.get_logger().setLevel("ERROR")
+
+
+def video_env(env, folder):
+    try:
+        import moviepy  # noqa: F401
+    except ImportError:
+        raise UserError("--video needs moviepy: pip install -e \".[video]\"") from None
+    from gymnasium.wrappers import RecordVideo
+    return RecordVideo(env, str(folder), episode_trigger=lambda episode: True,
+                       disable_logger=True)
+
+
+def build_agent(config, pipeline, total_action):
+    quiet_tensorflow()
+    import keras
+    import tensorflow as tf
+    from agent import Agent
+    keras.utils.set_random_seed(config.seed)
+    if config.deterministic:
+        tf.config.experimental.enable_op_determinism()
+    return Agent(total_action, learning_rate=config.learning_rate,
+                 input_dimension=pipeline.state_shape, batch_size=config.batch_size,
+                 discount_factor=config.discount_factor, memory_size=config.memory_size,
+                 epsilon=config.epsilon, epsilon_decay=config.epsilon_decay, config=config,
+                 frame_dtype=pipeline.frame_dtype, seed=config.seed)
+
+
+def run(args):
+    import environment
+    config, meta = resolve_config(args)
+    note = environment.describe(config)
+    evaluate_only = bool(args.evaluate)
+    run_dir = None if evaluate_only and not args.video else writable_run_dir(args, config)
+    render = "rgb_array" if args.video else None
+    env, pipeline = environment.make_env(config)
+    total_action = int(env.action_space.n)
+    if meta is not None:
+        import checkpoint
+        checkpoint.check_fits(args.load, meta, pipeline.state_shape, total_action, config.env_id)
+    if note:
+        print(note, flush=True)
+    if not evaluate_only:
+        check_memory(config, pipeline)
+    agent = build_agent(config, pipeline, total_action)
+    import checkpoint
+    import training
+    stop = training.StopFlag().install()
+    if meta is not None:
+        replay_note = checkpoint.restore(args.load, agent, meta, with_replay=not evaluate_only)
+        print(f"resumed {args.load}: step {agent.step_count:,}, training # "
+              f"{agent.training_count:,}, epsilon {agent.epsilon:.4f}"
+              + (f"; {replay_note}" if replay_note else ""), flush=True)
+    if evaluate_only:
+        eval_env, eval_pipeline = environment.make_env(config, render_mode=render)
+        if args.video:
+            eval_env = video_env(eval_env, run_dir / "videos")
+        result = training.evaluate(agent, eval_env, eval_pipeline, config, args.evaluate,
+                                   stop=stop, seed=config.seed + 1)
+        eval_env.close()
+        print(f"{result['episodes']} test episodes: {result['mean']:.1f} ± {result['std']:.1f} "
+              f"(max {result['max']:g}, min {result['min']:g})")
+        if args.json:
+            print(json.dumps(result))
+        return 0
+    eval_env = None
+    if config.eval_every:
+        eval_env = environment.make_env(config, render_mode=render)
+        if args.video:
+            eval_env = (video_env(eval_env[0], run_dir / "videos"), eval_env[1])
+    print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed})", flush=True)
+    run_state = meta if meta is not None else {}
+    summary = training.train(agent, env, pipeline, config, training.Run(run_dir, run_state),
+                             steps=args.steps, episodes=args.episodes, eval_env=eval_env,
+                             stop=stop, seed=None if meta is not None else config.seed)
+    env.close()
+    print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "
+          f"{summary['episodes']} episodes)", flush=True)
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
+def plot_command(argv):
+    if len(argv) != 1:
+        raise UserError("usage: python main.py plot RUN_DIR")
+    run_dir = Path(argv[0])
+    if not (run_dir / "log.csv").exists():
+        raise UserError(f"{run_dir}: no log.csv there; give a run folder made by main.py")
+    import plotting
+    for path in plotting.plot_run(run_dir):
+        print(path)
+    return 0
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        if argv and argv[0] == "plot":
+            return plot_command(argv[1:])
+        return run(parse_args(argv))
+    except UserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("stopped without a checkpoint (second interrupt)", file=sys.stderr)
+        return 130
+    except Exception as error:
+        import training
+        if isinstance(error, training.TrainingError):
+            print(f"error: {error}", file=sys.stderr)
+            return 1
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

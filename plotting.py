@@ -1,0 +1,66 @@
+"""The thesis's training figure (figures 5.23-5.32): epsilon as a line on the left axis, the
+scores (mode 0) or their running average over the last 21 episodes (mode 1) as a scatter on the
+right axis. Written to PNG with the Agg backend; never shown."""
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+RUNNING_WINDOW = 21  # the thesis's y[max(0, t - 20):(t + 1)]
+
+
+def running_average(y, window=RUNNING_WINDOW):
+    y = np.asarray(y, dtype=float)
+    sums = np.cumsum(np.insert(y, 0, 0.0))
+    starts = np.maximum(np.arange(1, len(y) + 1) - window, 0)
+    return (sums[1:] - sums[starts]) / (np.arange(1, len(y) + 1) - starts)
+
+
+def plot(x, y, z=None, mode=0, filename=None):
+    """x episodes, y scores, z epsilons; mode 0 scores, mode 1 running average."""
+    fig = plt.figure()
+    ax = fig.add_subplot(111, label="1")
+    ax2 = fig.add_subplot(111, label="2", frame_on=False)
+    if z is not None:
+        ax.plot(x, z, color="C0")
+    ax.set_xlabel("Game", color="C0")
+    ax.set_ylabel("Epsilon", color="C0")
+    ax.tick_params(axis="x", colors="C0")
+    ax.tick_params(axis="y", colors="C0")
+    values = np.asarray(y, dtype=float) if mode == 0 else running_average(y)
+    label = "Score" if mode == 0 else f"Average score (last {RUNNING_WINDOW})"
+    if len(values):
+        ax2.text(0.01, 0.97, f"Max Score={values.max():g}\nMin Score={values.min():g}",
+                 transform=ax2.transAxes, va="top", fontsize=8)
+    ax2.scatter(x, values, color="C1", s=6)
+    ax2.axes.get_xaxis().set_visible(False)
+    ax2.yaxis.tick_right()
+    ax2.set_ylabel(label, color="C1")
+    ax2.yaxis.set_label_position("right")
+    ax2.tick_params(axis="y", colors="C1")
+    ax.set_title(Path(filename).stem if filename else label)
+    if filename is not None:
+        fig.savefig(filename, dpi=100)
+    plt.close(fig)
+
+
+def read_log(path):
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def plot_run(run_dir):
+    """Redraw train_plot.png and average_plot.png from the run's log.csv; returns their paths."""
+    run_dir = Path(run_dir)
+    rows = read_log(run_dir / "log.csv")
+    x = [int(r["episode"]) for r in rows]
+    y = [float(r["score"]) for r in rows]
+    z = [float(r["epsilon"]) for r in rows]
+    paths = [run_dir / "train_plot.png", run_dir / "average_plot.png"]
+    for mode, path in enumerate(paths):
+        plot(x, y, z, mode, path)
+    return paths

@@ -1,0 +1,133 @@
+"""A compact experience replay: each frame is stored once and stacks are rebuilt by index.
+
+Slot i holds one observation frame and, once the next step is known, the action taken from it,
+the reward and whether the episode terminated there. The state of slot i is the `history`
+frames ending at i; the next state is the one ending at i + 1. A stack that would reach back
+before its episode's first frame repeats that first frame, as the thesis's initial state does
+(`[obs, obs, obs, obs]`). An episode that ends, terminated or truncated, keeps its last frame in
+a slot of its own that is never sampled as a start, so a truncated step still bootstraps from
+the real next state while a terminal one does not.
+"""
+import numpy as np
+
+
+class ReplayMemory:
+    def __init__(self, capacity, frame_shape, frame_dtype, history, rng):
+        if capacity < 2:
+            raise ValueError("replay capacity must be at least 2")
+        self.capacity = int(capacity)
+        self.history = int(history)
+        self.rng = rng
+        self.frames = np.zeros((self.capacity, *frame_shape), dtype=frame_dtype)
+        self.actions = np.zeros(self.capacity, dtype=np.int32)
+        self.rewards = np.zeros(self.capacity, dtype=np.float32)
+        self.terminals = np.zeros(self.capacity, dtype=np.bool_)
+        self.starts = np.zeros(self.capacity, dtype=np.bool_)  # first frame of an episode
+        self.valid = np.zeros(self.capacity, dtype=np.bool_)  # has a next frame: can be sampled
+        self.cursor = 0  # next slot to write
+        self.count = 0  # slots written, at most capacity
+        self.transitions = 0
+        self.episode_open = False
+
+    @property
+    def nbytes(self):
+        arrays = (self.frames, self.actions, self.rewards, self.terminals, self.starts, self.valid)
+        return sum(a.nbytes for a in arrays)
+
+    def __len__(self):
+        """Transitions stored (complete steps, each with its next frame)."""
+        return self.transitions
+
+    def _write(self, frame, start):
+        i = self.cursor
+        self.transitions -= int(self.valid[i])
+        self.frames[i] = frame
+        self.starts[i] = start
+        self.valid[i] = False
+        self.terminals[i] = False
+        self.cursor = (i + 1) % self.capacity
+        self.count = min(self.count + 1, self.capacity)
+        return i
+
+    def start_episode(self, frame):
+        self._write(frame, start=True)
+        self.episode_open = True
+
+    def add(self, action, reward, next_frame, terminal, episode_end=None):
+        """Record the step taken from the newest frame and the frame it led to. The episode
+        ends at a terminal step unless `episode_end` says otherwise (a truncation ends it too,
+        a lost life counted as terminal does not)."""
+        last = (self.cursor - 1) % self.capacity
+        self.actions[last] = action
+        self.rewards[last] = reward
+        self.terminals[last] = terminal
+        self.transitions += int(not self.valid[last])
+        self.valid[last] = True
+        self._write(next_frame, start=False)
+        if (terminal if episode_end is None else episode_end):
+            self.episode_open = False
+
+    def _stack_indices(self, idx):
+        """(B, history) slot indices of the states ending at idx, first frame repeated."""
+        offsets = np.arange(1 - self.history, 1)
+        window = (idx[:, None] + offsets) % self.capacity
+        if self.history == 1:
+            return window
+        positions = np.arange(self.history)
+        # Positions before the newest episode start in the window belong to an older episode:
+        # they take that start's frame instead.
+        last_start = np.where(self.starts[window], positions, 0).max(axis=1)
+        source = np.maximum(positions, last_start[:, None])
+        return np.take_along_axis(window, source, axis=1)
+
+    def _sampleable(self, idx):
+        ok = self.valid[idx]
+        if self.count == self.capacity and self.history > 1:
+            # A stack whose window crosses the write cursor would mix newest and oldest data.
+            ok &= (idx - self.cursor) % self.capacity >= self.history - 1
+        return ok
+
+    def sample_indices(self, batch_size):
+        if not self.valid.any():
+            raise ValueError("the replay memory holds no complete transition yet")
+        idx = np.empty(0, dtype=np.int64)
+        while idx.size < batch_size:
+            draw = self.rng.integers(0, self.count, size=2 * batch_size)
+            idx = np.concatenate([idx, draw[self._sampleable(draw)]])
+        return idx[:batch_size]
+
+    def states(self, idx):
+        stacks = self._stack_indices(idx)
+        frames = self.frames[stacks]
+        return frames[:, 0] if self.history == 1 else frames
+
+    def sample(self, batch_size):
+        """(states, actions, rewards, next_states, terminals) as NumPy arrays."""
+        idx = self.sample_indices(batch_size)
+        next_idx = (idx + 1) % self.capacity
+        return (self.states(idx), self.actions[idx], self.rewards[idx], self.states(next_idx),
+                self.terminals[idx].astype(np.float32))
+
+    # --- persistence: plain arrays, never pickled
+    def state_dict(self):
+        meta = np.array([self.capacity, self.history, self.cursor, self.count, self.episode_open],
+                        dtype=np.int64)
+        return {"frames": self.frames, "actions": self.actions, "rewards": self.rewards,
+                "terminals": self.terminals, "starts": self.starts, "valid": self.valid,
+                "meta": meta}
+
+    def load_state_dict(self, arrays):
+        capacity, history, cursor, count, _ = (int(v) for v in arrays["meta"])
+        if capacity != self.capacity or history != self.history:
+            raise ValueError(f"saved replay has capacity {capacity} and history {history}, "
+                             f"this run {self.capacity} and {self.history}")
+        if arrays["frames"].shape != self.frames.shape or arrays["frames"].dtype != self.frames.dtype:
+            raise ValueError(f"saved replay frames are {arrays['frames'].shape} "
+                             f"{arrays['frames'].dtype}, this run {self.frames.shape} {self.frames.dtype}")
+        for name in ("frames", "actions", "rewards", "terminals", "starts", "valid"):
+            getattr(self, name)[...] = arrays[name]
+        self.cursor, self.count = cursor, count
+        self.transitions = int(self.valid.sum())
+        # A resumed run starts a fresh episode; the interrupted one's newest frame, which has no
+        # action yet, is already unsampleable.
+        self.episode_open = False

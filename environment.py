@@ -20,6 +20,7 @@ def _register_ale():
         import ale_py
     except ImportError:  # Atari ids then simply stay unknown
         return
+    ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # no banner on every start
     gym.register_envs(ale_py)
 
 

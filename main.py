@@ -73,7 +73,7 @@ def resolve_config(args):
                             f"a checkpoint; start a new run instead")
     else:
         config = preset(args.config or "thesis")
-    if args.env:
+    if args.env is not None:
         config = config.replace(env_id=args.env)
     if args.seed is not None:
         config = config.replace(seed=args.seed)

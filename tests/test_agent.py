@@ -1,0 +1,51 @@
+import numpy as np
+
+from tests.test_checkpoint import make_agent
+
+
+def test_epsilon_decays_linearly_to_its_floor(tiny_config):
+    agent = make_agent(tiny_config.replace(epsilon=1.0, epsilon_decay=0.25, epsilon_min=0.1))
+    values = []
+    for _ in range(5):
+        agent.update_epsilon()
+        values.append(agent.epsilon)
+    assert np.allclose(values, [0.75, 0.5, 0.25, 0.1, 0.1])
+    assert agent.epsilon_at(2) == 0.5  # a pure function of the step count
+
+
+def test_thesis_schedule_reaches_the_floor_after_a_million_steps():
+    from config import preset
+    config = preset("thesis")
+    floor_step = (config.epsilon - config.epsilon_min) / config.epsilon_decay
+    assert round(floor_step) == 1_000_000
+
+
+def test_max_q_breaks_ties_at_random(tiny_config):
+    agent = make_agent(tiny_config)
+    agent.networks.model.set_weights([np.zeros_like(w) for w in agent.networks.model.get_weights()])
+    picks = {agent.max_q(np.zeros(4, np.float32)) for _ in range(50)}
+    assert picks == {0, 1}
+
+
+def test_testing_uses_epsilon_test(tiny_config):
+    agent = make_agent(tiny_config.replace(epsilon_test=0.0))
+    bias = np.array([0.0, 1.0])
+    weights = agent.networks.model.get_weights()
+    agent.networks.model.set_weights([np.zeros_like(w) for w in weights[:-1]] + [bias])
+    agent.epsilon = 1.0
+    assert all(agent.choose_action(np.zeros(4, np.float32), testing=True) == 1 for _ in range(30))
+    assert {agent.choose_action(np.zeros(4, np.float32)) for _ in range(60)} == {0, 1}
+
+
+def test_learn_counts_and_syncs_the_target(tiny_config):
+    agent = make_agent(tiny_config.replace(target_update_every=2))
+    for i in range(20):
+        agent.store_transition(np.full(4, i, np.float32), 0, 1.0, np.full(4, i + 1, np.float32),
+                               False)
+    agent.learn()
+    changed = any(not np.array_equal(a, b) for a, b in zip(
+        agent.networks.model.get_weights(), agent.networks.target_model.get_weights()))
+    agent.learn()
+    synced = all(np.array_equal(a, b) for a, b in zip(
+        agent.networks.model.get_weights(), agent.networks.target_model.get_weights()))
+    assert agent.training_count == 2 and changed and synced

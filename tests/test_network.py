@@ -1,0 +1,88 @@
+"""Exact values, computed by hand, for the target and the loss (the thesis's Q-table example,
+figure 2.8: Q(1000, Right) <- 0 + 0.9 * max Q(0100, .) = 0 + 0.9 * 0.7 = 0.63)."""
+import numpy as np
+import pytest
+
+from config import preset
+from network import DeepQNetwork
+
+# Columns of the thesis's table 2.3 (actions Up, Down, Left, Right).
+Q_1000 = [-0.1, 0.75, -0.34, 0.6]
+Q_0100 = [-0.23, 0.4, 0.7, -0.23]
+
+
+def constant_q_network(online_q, target_q, **changes):
+    """A 1-input MLP whose output is the given Q vector for every state: hidden = relu(0*x+1),
+    output kernel 0, output bias = the Q-values."""
+    settings = {"hidden_units": (1,), "learning_rate": 1e-9, "double_dqn": False, **changes}
+    config = preset("cartpole").replace(**settings)
+    net = DeepQNetwork(4, learning_rate=config.learning_rate, input_dimension=(1,),
+                       discount_factor=0.9,
+                       config=config, input_dtype="float32")
+    for model, q in ((net.model, online_q), (net.target_model, target_q)):
+        model.set_weights([np.zeros((1, 1)), np.ones(1), np.zeros((1, 4)), np.array(q)])
+    return net
+
+
+def batch(reward=0.0, terminal=0.0, action=3):
+    s = np.zeros((1, 1), np.float32)
+    return (s, np.array([action]), np.array([reward], np.float32), s,
+            np.array([terminal], np.float32))
+
+
+def test_target_is_the_thesis_example():
+    net = constant_q_network(Q_1000, Q_0100)
+    _, _, rewards, next_states, terminals = batch()
+    assert float(net.targets(rewards, next_states, terminals)[0]) == pytest.approx(0.63)
+
+
+def test_terminal_target_is_the_reward():
+    net = constant_q_network(Q_1000, Q_0100)
+    _, _, rewards, next_states, terminals = batch(reward=1.0, terminal=1.0)
+    assert float(net.targets(rewards, next_states, terminals)[0]) == pytest.approx(1.0)
+
+
+def test_double_dqn_takes_the_online_argmax_and_the_target_value():
+    # Online net prefers Down (0.75), the target values Down at 0.4: 0 + 0.9 * 0.4 = 0.36.
+    net = constant_q_network(Q_1000, Q_0100, double_dqn=True)
+    _, _, rewards, next_states, terminals = batch()
+    assert float(net.targets(rewards, next_states, terminals)[0]) == pytest.approx(0.36)
+
+
+@pytest.mark.parametrize("loss, expected", [("mse", (0.63 - 0.6) ** 2),
+                                            ("huber", 0.5 * (0.63 - 0.6) ** 2)])
+def test_train_returns_the_loss_of_the_taken_action(loss, expected):
+    net = constant_q_network(Q_1000, Q_0100, loss=loss)
+    assert net.train(batch(action=3)) == pytest.approx(expected, rel=1e-4)
+
+
+def test_epochs_repeat_the_step_on_one_batch():
+    one = constant_q_network(Q_1000, Q_0100, learning_rate=0.01, optimizer="adam", epochs=1)
+    five = constant_q_network(Q_1000, Q_0100, learning_rate=0.01, optimizer="adam", epochs=5)
+    one.train(batch(action=3))
+    five.train(batch(action=3))
+    assert int(one.optimizer.iterations) == 1 and int(five.optimizer.iterations) == 5
+
+
+def test_thesis_network_matches_figure_5_5():
+    net = DeepQNetwork(9, input_dimension=(4, 84, 84), config=preset("thesis"))
+    assert net.model.count_params() == 1_688_745
+    assert net.model.input_shape == (None, 4, 84, 84)
+    q = net.predict(np.zeros((4, 84, 84), np.uint8))
+    assert q.shape == (9,) and q.dtype == np.float32
+
+
+def test_target_sync_copies_the_weights():
+    net = constant_q_network(Q_1000, Q_0100)
+    net.update_target()
+    for online, target in zip(net.model.get_weights(), net.target_model.get_weights()):
+        assert np.array_equal(online, target)
+
+
+def test_dueling_head_is_value_plus_centred_advantage():
+    config = preset("cartpole").replace(hidden_units=(1,), dueling=True)
+    net = DeepQNetwork(3, input_dimension=(1,), config=config, input_dtype="float32")
+    net.model.get_layer("value").set_weights([np.zeros((1, 1)), np.array([2.0])])
+    net.model.get_layer("advantage").set_weights([np.zeros((1, 3)), np.array([1.0, 2.0, 6.0])])
+    # mean advantage 3: Q = 2 + (1-3, 2-3, 6-3) = (0, 1, 5), whatever the hidden layer gives.
+    assert net.predict(np.zeros(1, np.float32)) == pytest.approx([0.0, 1.0, 5.0])

@@ -218,7 +218,7 @@ def run(args):
     run_state = meta if meta is not None else {}
     summary = training.train(agent, env, pipeline, config, training.Run(run_dir, run_state),
                              steps=args.steps, episodes=args.episodes, eval_env=eval_env,
-                             stop=stop, seed=None if meta is not None else config.seed)
+                             stop=stop, seed=config.seed + agent.step_count)
     env.close()
     print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "
           f"{summary['episodes']} episodes)", flush=True)

@@ -35,8 +35,8 @@ env = FrameStackObservation(AtariPreprocessing(env, frame_skip=4, screen_size=84
 model = DQN("CnnPolicy", env, learning_rate=0.00025, buffer_size=1024, learning_starts=200,
             batch_size=32, gamma=0.99, train_freq=4, gradient_steps=1,
             target_update_interval=2000, exploration_initial_eps=0.1,
-            exploration_final_eps=0.1, optimizer_class=torch.optim.RMSprop,
-            policy_kwargs={"normalize_images": True}, seed=0, verbose=0)
+            exploration_final_eps=0.1, seed=0, verbose=0,
+            policy_kwargs={"normalize_images": True, "optimizer_class": torch.optim.RMSprop})
 start = time.perf_counter()
 model.learn(total_timesteps=steps)
 wall = time.perf_counter() - start

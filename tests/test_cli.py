@@ -117,3 +117,26 @@ def test_ms_pacman_smoke_and_resume(tmp_path):
     resumed = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "100", "--json")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 400
+
+
+def test_ctrl_c_saves_a_checkpoint_and_exits_0(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from tests.conftest import ROOT
+    process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), "--config", "cartpole",
+                                "--run-dir", str(tmp_path), "--seed", "0"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    for line in process.stdout:
+        if line.startswith("Eps: 20 ") or time.time() > deadline:
+            break
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=60)
+    assert process.returncode == 0, err[-2000:]
+    assert "SIGINT: saving a checkpoint" in out
+    assert (tmp_path / "checkpoint.h5").exists()
+    resumed = run_main("--load", tmp_path / "checkpoint.h5", "--evaluate", "1")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]

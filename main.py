@@ -147,11 +147,14 @@ def quiet_tensorflow():
     tf.get_logger().setLevel("ERROR")
 
 
-def video_env(env, folder):
+def check_video():
     try:
         import moviepy  # noqa: F401
     except ImportError:
         raise UserError("--video needs moviepy: pip install -e \".[video]\"") from None
+
+
+def video_env(env, folder):
     from gymnasium.wrappers import RecordVideo
     return RecordVideo(env, str(folder), episode_trigger=lambda episode: True,
                        disable_logger=True)
@@ -175,6 +178,8 @@ def build_agent(config, pipeline, total_action):
 def run(args):
     import environment
     config, meta = resolve_config(args)
+    if args.video:
+        check_video()
     note = environment.describe(config)
     evaluate_only = bool(args.evaluate)
     run_dir = None if evaluate_only and not args.video else writable_run_dir(args, config)

@@ -140,3 +140,11 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_0(tmp_path):
     assert (tmp_path / "checkpoint.h5").exists()
     resumed = run_main("--load", tmp_path / "checkpoint.h5", "--evaluate", "1")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
+
+
+def test_video_without_moviepy_is_a_user_error():
+    import importlib.util
+    if importlib.util.find_spec("moviepy") is not None:
+        pytest.skip("moviepy is installed here")
+    assert_user_error(run_main("--config", "cartpole", "--video", "--steps", "10"),
+                      "needs moviepy")

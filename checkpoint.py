@@ -173,8 +173,7 @@ def restore(path, agent, meta, with_replay=True):
     """Load weights, target, optimizer, counters, RNG and (if saved and matching) the replay.
     Returns a note about the replay for the log."""
     import keras
-    with keras.saving.custom_object_scope({}):
-        loaded = keras.models.load_model(path, compile=False, safe_mode=True)
+    loaded = keras.models.load_model(path, compile=False, safe_mode=True)
     networks = agent.networks
     shapes = [w.shape for w in networks.model.get_weights()]
     if [w.shape for w in loaded.get_weights()] != shapes:

@@ -14,8 +14,8 @@ NETWORKS = {}
 
 
 def network_builder(name):
-    """Registers a function (input_dimension, total_action, config) -> list of hidden tensors
-    builder. Other packages (car_racing) add their own networks this way."""
+    """Registers a builder `(inputs, config) -> last hidden tensor` under `name` (the setting
+    `network`). Other packages (car_racing) add their own networks this way."""
     def register(function):
         NETWORKS[name] = function
         return function

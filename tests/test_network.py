@@ -86,3 +86,15 @@ def test_dueling_head_is_value_plus_centred_advantage():
     net.model.get_layer("advantage").set_weights([np.zeros((1, 3)), np.array([1.0, 2.0, 6.0])])
     # mean advantage 3: Q = 2 + (1-3, 2-3, 6-3) = (0, 1, 5), whatever the hidden layer gives.
     assert net.predict(np.zeros(1, np.float32)) == pytest.approx([0.0, 1.0, 5.0])
+
+
+def test_load_path_loads_weights_as_the_thesis_constructor_does(tmp_path):
+    config = preset("cartpole")
+    saved = DeepQNetwork(2, input_dimension=(4,), config=config, input_dtype="float32")
+    saved.model.save(tmp_path / "weights.h5")
+    loaded = DeepQNetwork(2, input_dimension=(4,), config=config, input_dtype="float32",
+                          load_path=tmp_path / "weights.h5")
+    state = np.linspace(-1, 1, 4).astype(np.float32)
+    assert np.array_equal(saved.predict(state), loaded.predict(state))
+    assert np.array_equal(loaded.target_model.predict(state[None], verbose=0)[0],
+                          loaded.predict(state))  # the target starts as a copy

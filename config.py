@@ -8,6 +8,7 @@ import dataclasses
 import json
 from dataclasses import dataclass, field, fields
 
+import hooks
 from errors import UserError
 
 VERSION = "0.1.0"
@@ -20,7 +21,7 @@ class Config:
 
     env_id: str = "MsPacmanDeterministic-v4"  # thesis ENV_ID; an alias of ALE/MsPacman-v5
     # --- network (DeepQNetwork)
-    network: str = "thesis_cnn"  # thesis_cnn | mlp
+    network: str = "thesis_cnn"  # thesis_cnn | mlp | car_cnn (car_racing)
     hidden_units: tuple = (512,)  # dense layers after the convolutions (or of the MLP)
     dueling: bool = False  # value + advantage - mean(advantage) head
     learning_rate: float = 0.00025  # thesis ALPHA
@@ -30,6 +31,10 @@ class Config:
     double_dqn: bool = False  # argmax from the online net, value from the target net
     epochs: int = 1  # gradient steps on each sampled batch (thesis table 6.1, case B: 100)
     precision: str = "float32"  # float32 | mixed_bfloat16
+    l2_regularization: float = 0.0  # L2 factor on every kernel of the networks that use it
+    dropout: float = 0.0  # dropout rate after the hidden dense layer (car_cnn)
+    lr_decay_rate: float = 1.0  # ExponentialDecay: lr * rate ** (training_step / decay_steps)
+    lr_decay_steps: int = 0  # 0 = a constant learning rate
     # --- agent
     discount_factor: float = 0.99  # thesis GAMMA
     batch_size: int = 32  # thesis BATCH_SIZE
@@ -39,6 +44,7 @@ class Config:
     epsilon_min: float = 0.1  # the thesis's floor in update_epsilon
     epsilon_test: float = 0.05  # choose_action(testing=True)
     learn_start: int = 200  # memory size before learning starts
+    exploration: str = "uniform"  # how random actions are drawn: uniform | gas (car_racing)
     train_every: int = 4  # learn every N steps
     target_update_every: int = 500  # training steps between target syncs
     # --- environment and preprocessing
@@ -49,12 +55,25 @@ class Config:
     clip_rewards: bool = True  # the thesis clips rewards (sign) before storing them
     life_loss_terminal: bool = False  # a lost life ends the learning target, not the game
     watchdog_steps: int = 1000  # restart an episode whose frames stay unchanged this long
+    env_adapter: str = "gym"  # gym | car_racing: what builds the env and its frame pipeline
+    num_envs: int = 1  # envs stepped in parallel processes (Gymnasium AsyncVectorEnv) if > 1
+    action_repeat: int = 1  # env frames per agent step, the action repeated (rewards summed)
+    max_negative_rewards: int = 0  # early stop after N consecutive negative rewards; 0 = off
+    early_stop_grace: int = 0  # agent steps at an episode's start that the early stop ignores
+    early_stop_terminal: bool = True  # an early stop ends the target (else it is a truncation)
+    early_stop_in_eval: bool = False  # evaluations play whole episodes unless this is set
+    reward_increment: float = 0.0  # learn reward + increment * steps into the episode
+    reward_increment_on: str = "positive"  # positive (steps that earned a reward) | all
+    # --- car_racing (report 003)
+    car_actions: int = 5  # the report's action table: 5 (selected) or 12 (all)
+    gas_weight: float = 15.0  # exploration=gas: a gas action's weight, the others' is 1
     # --- schedule
     max_episodes: int = 50000  # thesis MAX_EPISODE; --steps / --episodes limit one invocation
     eval_every: int = 10000  # steps between evaluations; 0 = never
     eval_episodes: int = 0  # episodes per evaluation; 0 = use eval_frames
     eval_frames: int = 140000  # the thesis's evaluation budget (figure 5.43)
     plot_every: int = 100  # episodes between plots; 0 = only at the end
+    best_by: str = "eval"  # eval: [mean]_best.h5 per better evaluation; avg100: best.h5
     checkpoint_every: int = 10000  # steps between checkpoints
     save_replay: bool = True  # write the replay memory beside the checkpoint
     tensorboard: bool = True
@@ -101,15 +120,27 @@ PRESETS = {
 }
 
 CHOICES = {
-    "network": ("thesis_cnn", "mlp"),
     "optimizer": ("rmsprop", "adam"),
     "loss": ("mse", "huber"),
     "precision": ("float32", "mixed_bfloat16"),
+    "reward_increment_on": ("positive", "all"),
+    "best_by": ("eval", "avg100"),
 }
+
+
+def _registered_choices():
+    """Choices that packages extend through `hooks` (read at validation time)."""
+    return {"network": ("thesis_cnn", "mlp", *hooks.NETWORK_MODULES),
+            "env_adapter": ("gym", *hooks.ENV_ADAPTERS),
+            "exploration": tuple(hooks.EXPLORATION)}
+
+
 POSITIVE = ("learning_rate", "batch_size", "memory_size", "train_every", "target_update_every",
-            "frame_stack", "frame_size", "epochs", "checkpoint_every", "max_episodes")
+            "frame_stack", "frame_size", "epochs", "checkpoint_every", "max_episodes", "num_envs",
+            "action_repeat", "lr_decay_rate")
 NON_NEGATIVE = ("epsilon_decay", "learn_start", "watchdog_steps", "eval_every", "eval_episodes",
-                "eval_frames", "plot_every", "grad_clip_norm")
+                "eval_frames", "plot_every", "grad_clip_norm", "l2_regularization",
+                "lr_decay_steps", "max_negative_rewards", "early_stop_grace", "reward_increment")
 UNIT_INTERVAL = ("discount_factor", "epsilon", "epsilon_min", "epsilon_test")
 
 
@@ -146,7 +177,7 @@ def apply_overrides(config, assignments):
 
 
 def validate(config):
-    for name, allowed in CHOICES.items():
+    for name, allowed in {**CHOICES, **_registered_choices()}.items():
         if getattr(config, name) not in allowed:
             raise UserError(f"{name}={getattr(config, name)}: choose one of {', '.join(allowed)}")
     for name in POSITIVE:
@@ -160,6 +191,14 @@ def validate(config):
             raise UserError(f"{name}={getattr(config, name)}: must be between 0 and 1")
     if not config.hidden_units or min(config.hidden_units) <= 0:
         raise UserError(f"hidden_units={config.hidden_units}: give positive sizes, e.g. 256,256")
+    if config.car_actions not in (5, 12):
+        raise UserError(f"car_actions={config.car_actions}: choose 5 or 12 (report 003, appendix B)")
+    if config.gas_weight < 1:
+        raise UserError(f"gas_weight={config.gas_weight}: must be at least 1 (1 = uniform)")
+    if not 0 <= config.dropout < 1:
+        raise UserError(f"dropout={config.dropout}: must be at least 0 and below 1")
+    if config.memory_size < 2 * config.num_envs:
+        raise UserError(f"memory_size={config.memory_size} is too small for num_envs={config.num_envs}")
     if config.batch_size > config.memory_size:
         raise UserError(f"batch_size={config.batch_size} is larger than memory_size={config.memory_size}")
     if config.eval_every and not (config.eval_episodes or config.eval_frames):

@@ -5,10 +5,14 @@
 `predict` loop and `model.fit`. `predict` is a compiled forward pass, never `model.predict`.
 Frames enter the model as uint8; the scaling to [0, 1] is a layer of the saved model.
 """
+import importlib
+
 import keras
 import numpy as np
 import tensorflow as tf
 from keras import layers
+
+import hooks
 
 NETWORKS = {}
 
@@ -48,13 +52,18 @@ def mlp(inputs, config):
     return x
 
 
-def q_head(x, total_action, dueling):
+def regularizer(config):
+    return keras.regularizers.L2(config.l2_regularization) if config.l2_regularization else None
+
+
+def q_head(x, total_action, config):
     """Q-values from the last hidden layer: plain, or dueling (Wang et al. 2016) built from
     standard layers only, so the saved model loads without this project's code."""
-    if not dueling:
-        return layers.Dense(total_action, dtype="float32", name="q_values")(x)
-    value = layers.Dense(1, dtype="float32", name="value")(x)
-    advantage = layers.Dense(total_action, dtype="float32", name="advantage")(x)
+    dense = dict(dtype="float32", kernel_regularizer=regularizer(config))
+    if not config.dueling:
+        return layers.Dense(total_action, name="q_values", **dense)(x)
+    value = layers.Dense(1, name="value", **dense)(x)
+    advantage = layers.Dense(total_action, name="advantage", **dense)(x)
     mean_advantage = layers.GlobalAveragePooling1D(name="mean_advantage")(
         layers.Reshape((total_action, 1))(advantage))
     centred = layers.Subtract(name="centred_advantage")([advantage, mean_advantage])
@@ -90,12 +99,18 @@ class DeepQNetwork:
 
     def build_network(self):
         inputs = keras.Input(self.input_dimension, dtype=self.input_dtype.name, name="state")
-        hidden = NETWORKS[self.config.network](inputs, self.config)
-        outputs = q_head(hidden, self.total_action, self.config.dueling)
+        name = self.config.network
+        if name not in NETWORKS and name in hooks.NETWORK_MODULES:
+            importlib.import_module(hooks.NETWORK_MODULES[name])  # registers the builder
+        hidden = NETWORKS[name](inputs, self.config)
+        outputs = q_head(hidden, self.total_action, self.config)
         return keras.Model(inputs, outputs, name="deep_q_network")
 
     def _make_optimizer(self):
         schedule = self.config.learning_rate
+        if self.config.lr_decay_steps:  # counted in training steps (the optimizer's iterations)
+            schedule = keras.optimizers.schedules.ExponentialDecay(
+                schedule, self.config.lr_decay_steps, self.config.lr_decay_rate)
         clip = {"global_clipnorm": self.config.grad_clip_norm} if self.config.grad_clip_norm else {}
         if self.config.optimizer == "adam":
             return keras.optimizers.Adam(schedule, **clip)

@@ -87,7 +87,7 @@ def save(path, agent, state, with_replay=False):
         meta = {
             "format": FORMAT, "version": VERSION, "env_id": agent.config.env_id,
             "input_dimension": list(agent.input_dimension), "total_action": agent.total_action,
-            "frame_dtype": agent.memory.frames.dtype.name, "step_count": agent.step_count,
+            "frame_dtype": agent.memory.frame_dtype.name, "step_count": agent.step_count,
             "training_count": agent.training_count, "epsilon": agent.epsilon,
             "save_id": save_id, "replay_saved": bool(with_replay), **state,
         }

@@ -9,6 +9,7 @@ import re
 import gymnasium as gym
 import numpy as np
 
+import hooks
 from errors import UserError
 from preprocessing import GAME_CROPS, FramePipeline, preprocess, vector_frame
 
@@ -73,8 +74,71 @@ class Watchdog(gym.Wrapper):
         return observation, reward, terminated, truncated, info
 
 
-def make_env(config, render_mode=None):
-    """The environment and the pipeline that turns its observations into states."""
+class ActionRepeat(gym.Wrapper):
+    """One agent step = `repeat` env frames with the same action; the rewards are summed."""
+
+    def __init__(self, env, repeat):
+        super().__init__(env)
+        self.repeat = repeat
+
+    def step(self, action):
+        total = 0.0
+        for k in range(self.repeat):
+            observation, reward, terminated, truncated, info = self.frame(action, k == self.repeat - 1)
+            total += float(reward)
+            if terminated or truncated:
+                break
+        if observation is None:
+            observation = self.observe()
+        return observation, total, terminated, truncated, info
+
+    def frame(self, action, last):
+        """One env frame; a subclass may skip drawing frames the agent never sees (not last),
+        returning None as their observation."""
+        return self.env.step(action)
+
+    def observe(self):
+        raise NotImplementedError("frame() skipped the observation of an episode's last frame")
+
+
+class EarlyStop(gym.Wrapper):
+    """Ends an episode after `limit` consecutive negative rewards (report 003: the car has left
+    the road), ignoring the first `grace` steps. Marks `info["early_stop"]`; the end is a
+    termination or, with terminal=False, a truncation."""
+
+    def __init__(self, env, limit, grace=0, terminal=True):
+        super().__init__(env)
+        self.limit, self.grace, self.terminal = limit, grace, terminal
+        self.negative = self.steps = 0
+
+    def reset(self, **kwargs):
+        self.negative = self.steps = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        self.negative = self.negative + 1 if reward < 0 and self.steps > self.grace else 0
+        if self.negative >= self.limit and not (terminated or truncated):
+            info = {**info, "early_stop": True}
+            terminated, truncated = (True, False) if self.terminal else (False, True)
+        return observation, reward, terminated, truncated, info
+
+
+def make_env(config, render_mode=None, for_eval=False):
+    """The environment and the pipeline that turns its observations into states, built by the
+    config's env adapter (which applies `action_repeat`), with the core's early stop around it."""
+    if config.env_adapter not in hooks.ENV_ADAPTERS:
+        raise UserError(f"env_adapter={config.env_adapter}: not available (import its package)")
+    env, pipeline = hooks.ENV_ADAPTERS[config.env_adapter](config, render_mode, for_eval)
+    if config.max_negative_rewards and (config.early_stop_in_eval or not for_eval):
+        env = EarlyStop(env, config.max_negative_rewards, config.early_stop_grace,
+                        config.early_stop_terminal)
+    return env, pipeline
+
+
+def make_gym_env(config, render_mode=None, for_eval=False):
+    """Any registered Gymnasium env with discrete actions: ALE screens or vectors."""
     gym_id, kwargs, _ = resolve_env_id(config.env_id)
     atari = is_atari(gym_id)
     if atari:
@@ -84,9 +148,14 @@ def make_env(config, render_mode=None):
         env.close()
         raise UserError(f"{config.env_id} has a {type(env.action_space).__name__} action space; DQN "
                         f"needs discrete actions (for CarRacing use the car_racing configuration)")
+    if config.action_repeat > 1:
+        env = ActionRepeat(env, config.action_repeat)
     if config.watchdog_steps:
         env = Watchdog(env, config.watchdog_steps)
     return env, make_pipeline(config, env, atari)
+
+
+hooks.ENV_ADAPTERS["gym"] = make_gym_env
 
 
 def make_pipeline(config, env, atari):

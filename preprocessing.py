@@ -34,6 +34,10 @@ class FramePipeline:
         self.frame_dtype = np.dtype(frame_dtype)
         self.state = None
 
+    def copy(self):
+        """A pipeline with the same processing and no state (for another env)."""
+        return FramePipeline(self.frame_fn, self.history, self.frame_shape, self.frame_dtype)
+
     @property
     def state_shape(self):
         return self.frame_shape if self.history == 1 else (self.history, *self.frame_shape)

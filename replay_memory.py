@@ -34,6 +34,16 @@ class ReplayMemory:
         arrays = (self.frames, self.actions, self.rewards, self.terminals, self.starts, self.valid)
         return sum(a.nbytes for a in arrays)
 
+    @property
+    def frame_dtype(self):
+        return self.frames.dtype
+
+    def lane(self, i):
+        """The memory that env `i` writes to: a single-env memory is its own only lane."""
+        if i != 0:
+            raise IndexError(f"lane {i} of a single-lane replay memory")
+        return self
+
     def __len__(self):
         """Transitions stored (complete steps, each with its next frame)."""
         return self.transitions
@@ -131,3 +141,50 @@ class ReplayMemory:
         # A resumed run starts a fresh episode; the interrupted one's newest frame, which has no
         # action yet, is already unsampleable.
         self.episode_open = False
+
+
+class MultiLaneMemory:
+    """One `ReplayMemory` per parallel env (capacity split evenly), so every env's episodes stay
+    contiguous; a minibatch draws from the lanes in proportion to what they hold."""
+
+    def __init__(self, capacity, frame_shape, frame_dtype, history, rng, lanes):
+        self.rng = rng
+        self.lanes = [ReplayMemory(capacity // lanes, frame_shape, frame_dtype, history, rng)
+                      for _ in range(lanes)]
+
+    def lane(self, i):
+        return self.lanes[i]
+
+    def __len__(self):
+        return sum(len(lane) for lane in self.lanes)
+
+    @property
+    def nbytes(self):
+        return sum(lane.nbytes for lane in self.lanes)
+
+    @property
+    def frame_dtype(self):
+        return self.lanes[0].frames.dtype
+
+    @property
+    def episode_open(self):
+        return any(lane.episode_open for lane in self.lanes)
+
+    def sample(self, batch_size):
+        sizes = np.array([len(lane) for lane in self.lanes], dtype=np.float64)
+        counts = self.rng.multinomial(batch_size, sizes / sizes.sum())
+        parts = [lane.sample(int(n)) for lane, n in zip(self.lanes, counts) if n]
+        return tuple(np.concatenate(arrays) for arrays in zip(*parts))
+
+    def state_dict(self):
+        return {f"lane{i}_{key}": value for i, lane in enumerate(self.lanes)
+                for key, value in lane.state_dict().items()}
+
+    def load_state_dict(self, arrays):
+        names = {key.partition("_")[0] for key in arrays if key.startswith("lane")}
+        if len(names) != len(self.lanes):
+            raise ValueError(f"saved replay has {len(names)} lanes, this run {len(self.lanes)}")
+        for i, lane in enumerate(self.lanes):
+            prefix = f"lane{i}_"
+            lane.load_state_dict({key[len(prefix):]: value for key, value in arrays.items()
+                                  if key.startswith(prefix)})

@@ -94,3 +94,28 @@ def test_state_dict_round_trip():
     assert np.array_equal(other.frames, mem.frames)
     with pytest.raises(ValueError):
         memory(capacity=8).load_state_dict(mem.state_dict())
+
+
+def test_lanes_keep_interleaved_episodes_apart():
+    """Two envs stepping in turn: each lane's stacks hold only its own episode's frames."""
+    from replay_memory import MultiLaneMemory
+    mem = MultiLaneMemory(32, (2, 2), np.uint8, 3, np.random.default_rng(0), lanes=2)
+    mem.lane(0).start_episode(frame(10))
+    mem.lane(1).start_episode(frame(100))
+    for step in range(1, 6):
+        for lane, base in ((0, 10), (1, 100)):
+            mem.lane(lane).add(lane, float(base), frame(base + step), terminal=False)
+    assert len(mem) == 10
+    states, actions, rewards, next_states, _ = mem.sample(64)
+    for state, action, reward, following in zip(states, actions, rewards, next_states):
+        base = 10 if action == 0 else 100
+        assert reward == base
+        values = state[:, 0, 0].astype(int)
+        assert ((values >= base) & (values <= base + 5)).all()  # never the other lane's frames
+        assert following[-1, 0, 0] == values[-1] + 1
+    copy = MultiLaneMemory(32, (2, 2), np.uint8, 3, np.random.default_rng(1), lanes=2)
+    copy.load_state_dict(mem.state_dict())
+    assert len(copy) == 10 and copy.lane(1).frames.tolist() == mem.lane(1).frames.tolist()
+    with pytest.raises(ValueError, match="lanes"):
+        MultiLaneMemory(48, (2, 2), np.uint8, 3, np.random.default_rng(1), lanes=3) \
+            .load_state_dict(mem.state_dict())

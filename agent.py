@@ -6,8 +6,9 @@ Epsilon is a pure function of the step counter, so a resumed run continues the s
 """
 import numpy as np
 
+import hooks
 from network import DeepQNetwork
-from replay_memory import ReplayMemory
+from replay_memory import MultiLaneMemory, ReplayMemory
 
 
 class Agent:
@@ -33,8 +34,14 @@ class Agent:
         self.rng = np.random.default_rng(seed)
         stacked = config.frame_stack > 1
         frame_shape = self.input_dimension[1:] if stacked else self.input_dimension
-        self.memory = ReplayMemory(memory_size, frame_shape, frame_dtype,
-                                   config.frame_stack, self.rng)
+        if config.num_envs > 1:
+            self.memory = MultiLaneMemory(memory_size, frame_shape, frame_dtype,
+                                          config.frame_stack, self.rng, config.num_envs)
+        else:
+            self.memory = ReplayMemory(memory_size, frame_shape, frame_dtype,
+                                       config.frame_stack, self.rng)
+        # the exploration hook: probabilities of the random actions (None = uniform)
+        self.random_weights = hooks.EXPLORATION[config.exploration](config, self.total_action)
         self.step_count = 0  # environment steps taken while training
         self.training_count = 0  # calls of learn()
         self.last_loss = float("nan")
@@ -47,26 +54,45 @@ class Agent:
         return state[-1] if self.config.frame_stack > 1 else state
 
     def store_transition(self, state, action, reward, next, terminate, truncated=False,
-                         episode_end=None):
+                         episode_end=None, lane=0):
         """Remember one step. Only `next`'s newest frame is written (and `state`'s at an
         episode's first step): the stacks are rebuilt from the frames when sampled.
         `terminate` stops bootstrapping (a lost life may count); `episode_end`, by default
-        terminate or truncated, says the game itself is over."""
-        if not self.memory.episode_open:
-            self.memory.start_episode(self._newest_frame(state))
+        terminate or truncated, says the game itself is over. `lane` is the env's index."""
+        memory = self.memory.lane(lane)
+        if not memory.episode_open:
+            memory.start_episode(self._newest_frame(state))
         end = (terminate or truncated) if episode_end is None else episode_end
-        self.memory.add(action, reward, self._newest_frame(next), terminate, end)
+        memory.add(action, reward, self._newest_frame(next), terminate, end)
+
+    def random_action(self):
+        if self.random_weights is None:
+            return int(self.rng.integers(self.total_action))
+        return int(self.rng.choice(self.total_action, p=self.random_weights))
 
     def choose_action(self, state, testing=False):
         """Epsilon-greedy; epsilon_test (0.05 in the thesis) when testing."""
         epsilon = self.config.epsilon_test if testing else self.epsilon
         if self.rng.random() <= epsilon:
-            return int(self.rng.integers(self.total_action))
+            return self.random_action()
         return self.max_q(state)
+
+    def choose_actions(self, states):
+        """Epsilon-greedy for several envs' states: one batched forward pass for the greedy ones."""
+        explore = [self.rng.random() <= self.epsilon for _ in states]
+        actions = [self.random_action() if e else None for e in explore]
+        greedy = [i for i, e in enumerate(explore) if not e]
+        if greedy:
+            q_values = self.networks.predict(np.stack([states[i] for i in greedy]))
+            for i, q in zip(greedy, q_values):
+                actions[i] = self._argmax(q)
+        return actions
 
     def max_q(self, state):
         """The greedy action, ties broken at random (thesis figure 5.19)."""
-        q_values = self.networks.predict(state)
+        return self._argmax(self.networks.predict(state))
+
+    def _argmax(self, q_values):
         best = np.flatnonzero(q_values == q_values.max())
         return int(best[0] if best.size == 1 else self.rng.choice(best))
 

@@ -24,13 +24,14 @@ from preprocessing import preprocess, shift  # noqa: F401  (the thesis's names l
 ARCHITECTURE = ("network", "hidden_units", "dueling", "frame_stack", "frame_size", "optimizer")
 
 
-def parse_args(argv):
+def parse_args(argv, prog="main.py", epilog=None):
     parser = argparse.ArgumentParser(
-        prog="main.py", description="Deep Q-Network training on Gymnasium environments.",
-        epilog="Subcommand: `main.py plot RUN_DIR` redraws a run's plots.")
+        prog=prog, description="Deep Q-Network training on Gymnasium environments.",
+        epilog=epilog or "Subcommand: `main.py plot RUN_DIR` redraws a run's plots.",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", help="Gymnasium id (default: the preset's, the thesis's "
                                       "MsPacmanDeterministic-v4)")
-    parser.add_argument("--config", help="preset: thesis (default), nature, cartpole")
+    parser.add_argument("--config", help="preset: thesis (default), nature, cartpole, car_racing")
     parser.add_argument("--steps", type=int, default=0, help="N more env steps in this run")
     parser.add_argument("--episodes", type=int, default=0, help="N more episodes in this run")
     parser.add_argument("--seed", type=int, help="seed for networks, env and exploration")
@@ -45,7 +46,7 @@ def parse_args(argv):
                         help="change settings, e.g. --set learning_rate=0.001 epochs=100")
 
     def error(message):  # argparse's own errors: one line, exit 2
-        raise UserError(f"{message} (see python main.py --help)")
+        raise UserError(f"{message} (see {prog} --help)")
     parser.error = error
     args = parser.parse_args(argv)
     for name in ("steps", "episodes", "evaluate"):
@@ -175,56 +176,90 @@ def build_agent(config, pipeline, total_action):
                  frame_dtype=pipeline.frame_dtype, seed=config.seed)
 
 
-def run(args):
-    import environment
-    config, meta = resolve_config(args)
-    if args.video:
-        check_video()
-    note = environment.describe(config)
-    evaluate_only = bool(args.evaluate)
-    run_dir = None if evaluate_only and not args.video else writable_run_dir(args, config)
-    render = "rgb_array" if args.video else None
-    env, pipeline = environment.make_env(config)
-    total_action = int(env.action_space.n)
+def load_plugins():
+    """Packages that add presets and hooks to the core (TensorFlow-free imports)."""
+    import car_racing  # noqa: F401
+
+
+def restored_agent(args, config, meta, pipeline, total_action, evaluate_only):
+    """The agent, with --load's checkpoint restored into it when one is given."""
+    agent = build_agent(config, pipeline, total_action)
     if meta is not None:
         import checkpoint
-        checkpoint.check_fits(args.load, meta, pipeline.state_shape, total_action, config.env_id)
-    if note:
-        print(note, flush=True)
-    if not evaluate_only:
-        check_memory(config, pipeline)
-    agent = build_agent(config, pipeline, total_action)
-    import checkpoint
-    import training
-    stop = training.StopFlag().install()
-    if meta is not None:
         replay_note = checkpoint.restore(args.load, agent, meta, with_replay=not evaluate_only)
         print(f"resumed {args.load}: step {agent.step_count:,}, training # "
               f"{agent.training_count:,}, epsilon {agent.epsilon:.4f}"
               + (f"; {replay_note}" if replay_note else ""), flush=True)
-    if evaluate_only:
-        eval_env, eval_pipeline = environment.make_env(config, render_mode=render)
-        if args.video:
-            eval_env = video_env(eval_env, run_dir / "videos")
-        result = training.evaluate(agent, eval_env, eval_pipeline, config, args.evaluate,
-                                   stop=stop, seed=config.seed + 1)
-        eval_env.close()
+    return agent
+
+
+def evaluation_env(config, run_dir, video):
+    import environment
+    env, pipeline = environment.make_env(config, render_mode="rgb_array" if video else None,
+                                         for_eval=True)
+    return (video_env(env, run_dir / "videos") if video else env), pipeline
+
+
+def evaluate_checkpoint(args, episodes):
+    """--load's checkpoint played for `episodes` test episodes: (result dict, config)."""
+    import environment
+    config, meta = resolve_config(args)
+    if args.video:
+        check_video()
+    run_dir = writable_run_dir(args, config) if args.video else None
+    env, pipeline = evaluation_env(config, run_dir, args.video)
+    total_action = int(env.action_space.n)
+    import checkpoint
+    checkpoint.check_fits(args.load, meta, pipeline.state_shape, total_action, config.env_id)
+    note = environment.describe(config)
+    if note:
+        print(note, flush=True)
+    agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=True)
+    import training
+    stop = training.StopFlag().install()
+    result = training.evaluate(agent, env, pipeline, config, episodes, stop=stop,
+                               seed=config.seed + 1)
+    env.close()
+    return result, config
+
+
+def run(args):
+    load_plugins()
+    if args.evaluate:
+        result, _ = evaluate_checkpoint(args, args.evaluate)
         print(f"{result['episodes']} test episodes: {result['mean']:.1f} ± {result['std']:.1f} "
               f"(max {result['max']:g}, min {result['min']:g})")
         if args.json:
             print(json.dumps(result))
         return 0
-    eval_env = None
-    if config.eval_every:
-        eval_env = environment.make_env(config, render_mode=render)
-        if args.video:
-            eval_env = (video_env(eval_env[0], run_dir / "videos"), eval_env[1])
-    print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed})", flush=True)
+    import environment
+    import lanes as lanes_module
+    config, meta = resolve_config(args)
+    if args.video:
+        check_video()
+    note = environment.describe(config)
+    run_dir = writable_run_dir(args, config)
+    lanes = lanes_module.Lanes(config)
+    pipeline, total_action = lanes.pipeline, int(lanes.action_space.n)
+    if meta is not None:
+        import checkpoint
+        checkpoint.check_fits(args.load, meta, pipeline.state_shape, total_action, config.env_id)
+    if note:
+        print(note, flush=True)
+    check_memory(config, pipeline)
+    agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=False)
+    import training
+    stop = training.StopFlag().install()
+    eval_env = evaluation_env(config, run_dir, args.video) if config.eval_every else None
+    print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
+          f"{config.num_envs} env{'s' if config.num_envs > 1 else ''})", flush=True)
     run_state = meta if meta is not None else {}
-    summary = training.train(agent, env, pipeline, config, training.Run(run_dir, run_state),
-                             steps=args.steps, episodes=args.episodes, eval_env=eval_env,
-                             stop=stop, seed=config.seed + agent.step_count)
-    env.close()
+    try:
+        summary = training.train(agent, lanes, config, training.Run(run_dir, run_state),
+                                 steps=args.steps, episodes=args.episodes, eval_env=eval_env,
+                                 stop=stop, seed=config.seed + agent.step_count)
+    finally:
+        lanes.close()
     print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "
           f"{summary['episodes']} episodes)", flush=True)
     if args.json:
@@ -244,12 +279,10 @@ def plot_command(argv):
     return 0
 
 
-def main(argv=None):
-    argv = sys.argv[1:] if argv is None else argv
+def guarded(command):
+    """Run `command()`: a user mistake is one line on stderr and exit 2, a TrainingError exit 1."""
     try:
-        if argv and argv[0] == "plot":
-            return plot_command(argv[1:])
-        return run(parse_args(argv))
+        return command()
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -262,6 +295,13 @@ def main(argv=None):
             print(f"error: {error}", file=sys.stderr)
             return 1
         raise
+
+
+def main(argv=None, prog="main.py", epilog=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "plot":
+        return guarded(lambda: plot_command(argv[1:]))
+    return guarded(lambda: run(parse_args(argv, prog, epilog)))
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ import numpy as np
 from PIL import Image
 
 import checkpoint
+import hooks
 import plotting
 
 LOG_FIELDS = ["episode", "steps", "episode_steps", "score", "epsilon", "loss", "training_count",
@@ -151,15 +152,28 @@ def _evaluate_and_keep_best(agent, eval_env, config, run, stop, seed):
     print(f"Evaluation at step {agent.step_count:,}: {result['mean']:.1f} ± {result['std']:.1f} "
           f"over {result['episodes']} episodes (max {result['max']:g})", flush=True)
     _scalars(run, config, agent.step_count, {"eval/mean": result["mean"]})
-    if result["mean"] > run.best_mean:
+    if config.best_by == "eval" and result["mean"] > run.best_mean:
         run.best_mean = result["mean"]
         save_checkpoint(agent, run, config, run.dir / f"{result['mean']:.1f}_best.h5", False)
     return result
 
 
-def _plot(run):
+def _keep_best_average(agent, run, config):
+    """best_by=avg100 (report 003): best.h5 is the network with the best 100-episode training
+    average so far, counted once 100 episodes are in."""
+    if config.best_by != "avg100" or len(run.scores) < 100:
+        return
+    average = float(np.mean(run.scores[-100:]))
+    if average > run.best_mean:
+        run.best_mean = average
+        save_checkpoint(agent, run, config, run.dir / "best.h5", False)
+
+
+def _plot(run, config):
     try:
         plotting.plot_run(run.dir)
+        if config.env_adapter in hooks.RUN_PLOTS:
+            hooks.RUN_PLOTS[config.env_adapter](run.dir)
     except (OSError, ValueError) as error:  # a plot must never stop training
         print(f"plot not written: {error}", file=sys.stderr)
 
@@ -171,88 +185,134 @@ def _progress(total):
     return keras.utils.Progbar(total, unit_name="step")
 
 
-def train(agent, env, pipeline, config, run, steps=0, episodes=0, eval_env=None, stop=None,
-          seed=None):
+class Episode:
+    """One lane's episode in progress: its state, score and losses."""
+
+    def __init__(self, state, lives):
+        self.state, self.lives = state, lives
+        self.score, self.steps, self.losses = 0.0, 0, []
+
+
+def learn_reward(config, reward, episode_steps):
+    """The reward stored for training: sign-clipped (thesis) and/or the report-003 increment
+    `reward + reward_increment * steps into the episode`; the logged score never changes."""
+    value = float(np.sign(reward)) if config.clip_rewards else float(reward)
+    if config.reward_increment and (config.reward_increment_on == "all" or reward > 0):
+        value += config.reward_increment * episode_steps
+    return value
+
+
+def _learn(agent, times):
+    losses = []
+    for _ in range(times):
+        loss = agent.learn()
+        if not math.isfinite(loss):
+            raise TrainingError(f"non-finite loss ({loss}) at step {agent.step_count:,}, "
+                                f"training step {agent.training_count:,}; the last good "
+                                f"checkpoint is kept (try a lower learning_rate)")
+        losses.append(loss)
+    return losses
+
+
+def _start_episode(run, lane_index, pipeline, observation, info):
+    state, frame = pipeline.reset(observation)
+    if lane_index == 0 and frame.dtype == np.uint8 and not (run.dir / "preprocessed.png").exists():
+        Image.fromarray(frame).save(run.dir / "preprocessed.png")
+    return Episode(state, (info or {}).get("lives", 0))
+
+
+def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=None, seed=None):
     """Train until `steps` more env steps or `episodes` more episodes (or max_episodes).
+    `lanes` steps one env or several in parallel; every env step is one transition, counted
+    by the epsilon schedule, the learning rule and the checkpoint and evaluation schedules.
+    The gradient steps owed for one step of the envs run while the envs compute the next.
     Returns a summary dict. Checkpoints on schedule, at the end and when stopped."""
     stop = stop or StopFlag()
     run.open_log(agent.step_count)
     progbar = _progress(steps or episodes)
-    done_steps = done_episodes = 0
-    first_reset = seed
+    done = {"steps": 0, "episodes": 0}
     last_eval = None
     tick, tick_steps = time.time(), 0
 
     def budget_left():
         if steps:
-            return done_steps < steps
+            return done["steps"] < steps
         if episodes:
-            return done_episodes < episodes
+            return done["episodes"] < episodes
         return run.episode < config.max_episodes
 
+    observations, infos = lanes.reset(seed=seed)
+    playing = [_start_episode(run, i, pipeline, observation, info) for i, (pipeline, observation,
+               info) in enumerate(zip(lanes.pipelines, observations, infos))]
+    owed = 0  # gradient steps due, run while parallel envs step (a single env: at once)
+
+    def learn_owed():
+        nonlocal owed
+        losses = _learn(agent, owed)
+        owed = 0
+        for episode in playing:
+            episode.losses.extend(losses)
+
     while budget_left() and not stop.requested:
-        observation, info = env.reset(seed=first_reset)
-        first_reset = None
-        state, frame = pipeline.reset(observation)
-        if not (run.dir / "preprocessed.png").exists() and frame.dtype == np.uint8:
-            Image.fromarray(frame).save(run.dir / "preprocessed.png")
-        lives = info.get("lives", 0)
-        score, losses, episode_steps, over = 0.0, [], 0, False
-        while not over and budget_left() and not stop.requested:
-            action = agent.choose_action(state)
-            observation, reward, terminated, truncated, info = env.step(action)
-            next_state, _ = pipeline.step(observation)
-            score += float(reward)
-            learn_reward = float(np.sign(reward)) if config.clip_rewards else float(reward)
-            lost_life = config.life_loss_terminal and info.get("lives", lives) < lives
-            lives = info.get("lives", lives)
-            over = terminated or truncated
-            agent.store_transition(state, action, learn_reward, next_state,
-                                   terminated or lost_life, truncated, episode_end=over)
+        actions = agent.choose_actions([episode.state for episode in playing])
+        lanes.step_async(actions)
+        learn_owed()
+        results = lanes.step_wait()
+        for i, (episode, action, step) in enumerate(zip(playing, actions, results)):
+            pipeline = lanes.pipelines[i]
+            next_state, _ = pipeline.step(step.final_observation if step.ended else step.observation)
+            episode.score += step.reward
+            episode.steps += 1
+            lost_life = config.life_loss_terminal and step.info.get("lives", episode.lives) < episode.lives
+            episode.lives = step.info.get("lives", episode.lives)
+            agent.store_transition(episode.state, action,
+                                   learn_reward(config, step.reward, episode.steps), next_state,
+                                   step.terminated or lost_life, step.truncated,
+                                   episode_end=step.ended, lane=i)
             agent.update_epsilon()
-            if agent.ready_to_learn():
-                loss = agent.learn()
-                if not math.isfinite(loss):
-                    raise TrainingError(f"non-finite loss ({loss}) at step {agent.step_count:,}, "
-                                        f"training step {agent.training_count:,}; the last good "
-                                        f"checkpoint is kept (try a lower learning_rate)")
-                losses.append(loss)
-            state = next_state
-            episode_steps += 1
-            done_steps += 1
+            owed += agent.ready_to_learn()
+            if not lanes.parallel:
+                learn_owed()
+            episode.state = next_state
+            done["steps"] += 1
             if config.eval_every and eval_env and agent.step_count % config.eval_every == 0:
                 last_eval = _evaluate_and_keep_best(agent, eval_env, config, run, stop, seed)
             if agent.step_count % config.checkpoint_every == 0:
+                learn_owed()  # a checkpoint never leaves gradient steps unaccounted
                 save_checkpoint(agent, run, config)
-            if progbar and steps:
-                progbar.update(done_steps)
-        if not over:
-            break  # budget or stop mid-episode: the partial game is not logged
-        run.episode += 1
-        done_episodes += 1
-        tick_steps += episode_steps
-        run.scores.append(score)
-        _log_episode(agent, run, config, score, losses, episode_steps, tick, tick_steps)
-        if progbar and episodes:
-            progbar.update(done_episodes)
-        if config.plot_every and run.episode % config.plot_every == 0:
-            _plot(run)
+            if step.ended:
+                run.episode += 1
+                done["episodes"] += 1
+                tick_steps += episode.steps
+                run.scores.append(episode.score)
+                _log_episode(agent, run, config, episode, tick, tick_steps)
+                _keep_best_average(agent, run, config)
+                if progbar and episodes:
+                    progbar.update(done["episodes"])
+                if config.plot_every and run.episode % config.plot_every == 0:
+                    _plot(run, config)
+                playing[i] = _start_episode(run, i, pipeline, step.observation, step.reset_info)
+        if progbar and steps:
+            progbar.update(min(done["steps"], steps))
         if time.time() - tick > 30:
             tick, tick_steps = time.time(), 0
+    # a budget or a stop mid-episode: the partial games are not logged
+    learn_owed()
     path = save_checkpoint(agent, run, config)
     if run.scores:
-        _plot(run)
+        _plot(run, config)
     run.close()
     return {"steps": agent.step_count, "episodes": run.episode, "training_count":
             agent.training_count, "epsilon": agent.epsilon, "checkpoint": str(path),
             "interrupted": stop.requested, "last_eval": last_eval}
 
 
-def _log_episode(agent, run, config, score, losses, episode_steps, tick, tick_steps):
+def _log_episode(agent, run, config, episode, tick, tick_steps):
+    score = episode.score
     avg100 = float(np.mean(run.scores[-100:]))
-    loss = float(np.mean(losses)) if losses else float("nan")
+    loss = float(np.mean(episode.losses)) if episode.losses else float("nan")
     rate = tick_steps / max(time.time() - tick, 1e-9)
-    row = {"episode": run.episode, "steps": agent.step_count, "episode_steps": episode_steps,
+    row = {"episode": run.episode, "steps": agent.step_count, "episode_steps": episode.steps,
            "score": score, "epsilon": round(agent.epsilon, 6), "loss": loss,
            "training_count": agent.training_count, "avg100": round(avg100, 3),
            "wall_time": round(run.wall_time(), 2)}

@@ -1,0 +1,51 @@
+"""`python -m car_racing`: report 003's DQN on CarRacing-v3.
+
+    python -m car_racing [--steps N] [main.py options]    train with the car_racing preset
+    python -m car_racing --load RUN/checkpoint.h5 ...     resume, or --evaluate N
+    python -m car_racing results --load RUN/best.h5       the report's 100-episode test
+    python -m car_racing plot RUN [RUN ...] [--out F]     training figure; several: comparison
+"""
+import sys
+
+from errors import UserError
+
+USAGE = __doc__.split("\n\n", 1)[1].rstrip()
+
+
+def plot(argv):
+    import argparse
+    parser = argparse.ArgumentParser(prog="python -m car_racing plot")
+    parser.add_argument("runs", nargs="+", help="run folders (with log.csv)")
+    parser.add_argument("--out", help="comparison figure path (default compare.png here)")
+
+    def error(message):
+        raise UserError(f"{message} (see python -m car_racing plot --help)")
+    parser.error = error
+    args = parser.parse_args(argv)
+    from pathlib import Path
+    for run in args.runs:
+        if not (Path(run) / "log.csv").exists():
+            raise UserError(f"{run}: no log.csv there; give a run folder made by training")
+    from car_racing.plot import compare_figure, training_figure
+    for run in args.runs:
+        for path in training_figure(run):
+            print(path)
+    if len(args.runs) > 1:
+        print(compare_figure(args.runs, args.out or "compare.png"))
+    return 0
+
+
+def main(argv):
+    import main as core
+    if argv[:1] == ["results"]:
+        from car_racing.results import results
+        return core.guarded(lambda: results(argv[1:]))
+    if argv[:1] == ["plot"]:
+        return core.guarded(lambda: plot(argv[1:]))
+    if "--load" not in argv and "--config" not in argv and not {"-h", "--help"} & set(argv):
+        argv = ["--config", "car_racing", *argv]
+    return core.main(argv, prog="python -m car_racing", epilog=USAGE)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,20 @@
+"""Report 003's `processimage`: a 96x96 RGB CarRacing frame to one grey uint8 channel with the
+grass turned white and the score digits (bottom left) covered by a black square."""
+import numpy as np
+
+LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R 601, as PIL's "L"
+SCORE_BOX = (slice(84, 96), slice(0, 13))  # rows, columns of the score digits in the 96x96 frame
+
+
+def grass_mask(frame):
+    """Grass pixels: both of CarRacing's greens (102,204,102) and (102,230,102), and their
+    anti-aliased edges, are green well above red and blue; road, kerbs and car are not."""
+    red, green, blue = (frame[..., c].astype(np.int16) for c in range(3))
+    return (green - red > 50) & (green - blue > 50)
+
+
+def processimage(frame):
+    grey = (frame.astype(np.float32) @ LUMA).astype(np.uint8)
+    grey[grass_mask(frame)] = 255
+    grey[SCORE_BOX] = 0
+    return grey

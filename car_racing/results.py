@@ -1,0 +1,75 @@
+"""Report 003's test (`results_w_std`): play a checkpoint for N episodes, print mean ± std and
+write the test figures and the scores.
+
+    python -m car_racing results --load RUN/best.h5 [--episodes 100] [--last 100]
+
+The report played 150 episodes and averaged the last 100 (`--episodes 150 --last 100`).
+Evaluation plays whole episodes (no early stop unless `--set early_stop_in_eval=true`), with
+epsilon_test (0 in the preset)."""
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+from errors import UserError
+
+
+def parse_args(argv):
+    parser = argparse.ArgumentParser(prog="python -m car_racing results", description=__doc__)
+    parser.add_argument("--load", required=True, help="checkpoint .h5 to test")
+    parser.add_argument("--episodes", type=int, default=100, help="test episodes (default 100)")
+    parser.add_argument("--last", type=int, default=0,
+                        help="report the mean ± std of the last N episodes (default: all)")
+    parser.add_argument("--seed", type=int, help="seed of the test tracks (default: the run's + 1)")
+    parser.add_argument("--out", help="folder for the figures and scores (default: the checkpoint's)")
+    parser.add_argument("--json", action="store_true", help="last stdout line: a JSON summary")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="change evaluation settings, e.g. epsilon_test=0.05")
+
+    def error(message):
+        raise UserError(f"{message} (see python -m car_racing results --help)")
+    parser.error = error
+    args = parser.parse_args(argv)
+    if args.episodes <= 0:
+        raise UserError(f"--episodes {args.episodes}: must be at least 1")
+    if not 0 <= args.last <= args.episodes:
+        raise UserError(f"--last {args.last}: must be between 0 and --episodes ({args.episodes})")
+    args.config, args.env, args.video, args.run_dir, args.steps, args.evaluate = (
+        None, None, False, None, 0, args.episodes)
+    return args
+
+
+def results(argv):
+    import main
+    args = parse_args(argv)
+    out = Path(args.out) if args.out else Path(args.load).parent
+    main.load_plugins()
+    result, config = main.evaluate_checkpoint(args, args.episodes)
+    if not result["episodes"]:
+        raise UserError("stopped before the first test episode ended: nothing to report")
+    import numpy as np
+    from car_racing.plot import test_figures
+    scores = np.asarray(result["scores"])
+    kept = scores[-args.last:] if args.last else scores
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "test_scores.csv", "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["episode", "score"])
+        writer.writerows(enumerate(scores.tolist(), 1))
+    paths = test_figures(scores, out)
+    which = f"the last {len(kept)} of {len(scores)}" if args.last else f"{len(scores)}"
+    solved = "solved (>= 900)" if kept.mean() >= 900 else "not solved (900 needed)"
+    print(f"{which} test episodes: {kept.mean():.1f} ± {kept.std():.1f} "
+          f"(max {kept.max():.1f}, min {kept.min():.1f}); {solved}")
+    for path in paths + [out / "test_scores.csv"]:
+        print(path)
+    if args.json:
+        print(json.dumps({"mean": float(kept.mean()), "std": float(kept.std()),
+                          "episodes": len(kept), "played": len(scores), "scores": scores.tolist(),
+                          "env_id": config.env_id, "checkpoint": args.load}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(results(sys.argv[1:]))

@@ -1,0 +1,187 @@
+"""Report 003 on CarRacing-v3: real env frames, the real network, the command line."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+import car_racing  # noqa: F401  (registers the preset and hooks)
+import environment
+from car_racing.car_dqn import ALL_ACTIONS, SELECTED_ACTIONS, gas_weights
+from car_racing.processimage import SCORE_BOX, grass_mask, processimage
+from config import preset
+from tests.conftest import ROOT
+
+import subprocess
+import sys
+
+CAR = preset("car_racing")
+
+
+def run_car(*args, timeout=240):
+    return subprocess.run([sys.executable, "-m", "car_racing", *map(str, args)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def driving_frame():
+    import gymnasium as gym
+    env = gym.make("CarRacing-v3")
+    env.reset(seed=0)
+    for _ in range(60):  # past the zoom-in, the car on the road, the score showing
+        frame, *_ = env.step(np.array([0.0, 1.0, 0.0], dtype=np.float32))
+    env.close()
+    return frame
+
+
+def test_processimage_on_a_real_frame(driving_frame):
+    grey = processimage(driving_frame)
+    assert grey.shape == (96, 96) and grey.dtype == np.uint8
+    grass = grass_mask(driving_frame)
+    assert grass.mean() > 0.3  # this view is mostly grass
+    assert (grey[grass] == 255).all()
+    assert (grey[SCORE_BOX] == 0).all()
+    assert driving_frame[SCORE_BOX].max() > 200  # the digits were there before masking
+    road = (driving_frame == [102, 102, 102]).all(axis=-1)  # road tiles of the default colours
+    assert road.any() and abs(int(np.median(grey[road])) - 102) <= 2
+
+
+def test_action_tables_are_appendix_b():
+    assert ALL_ACTIONS.tolist() == [
+        [-1, 1, 0.5], [-1, 1, 0], [-1, 0, 0.5], [-1, 0, 0], [0, 1, 0.5], [0, 1, 0],
+        [0, 0, 0.5], [0, 0, 0], [1, 1, 0.5], [1, 1, 0], [1, 0, 0.5], [1, 0, 0]]
+    assert SELECTED_ACTIONS.tolist() == [[-1, 0, 0], [0, 1, 0], [0, 0, 0.5], [0, 0, 0], [1, 0, 0]]
+    for count in (5, 12):
+        env, _ = environment.make_env(CAR.replace(car_actions=count))
+        assert env.action_space.n == count
+        env.close()
+
+
+def test_gas_biased_exploration_frequencies(tiny_config):
+    from agent import Agent
+    weights = gas_weights(CAR, 5)
+    assert weights[1] == pytest.approx(15 / 19)  # [0, 1, 0] weighs 15, the other four 1
+    twelve = gas_weights(CAR.replace(car_actions=12), 12)
+    assert np.flatnonzero(twelve == twelve.max()).tolist() == [1, 5, 9]  # gas, no brake
+    config = tiny_config.replace(exploration="gas")
+    agent = Agent(5, input_dimension=(4,), memory_size=64, batch_size=8, config=config, seed=0)
+    draws = np.bincount([agent.random_action() for _ in range(20000)], minlength=5) / 20000
+    assert draws[1] == pytest.approx(15 / 19, abs=0.01)
+    assert draws[[0, 2, 3, 4]] == pytest.approx([1 / 19] * 4, abs=0.01)
+    uniform = Agent(5, input_dimension=(4,), memory_size=64, batch_size=8, config=tiny_config,
+                    seed=0)
+    assert np.bincount([uniform.random_action() for _ in range(5000)]).min() > 900
+
+
+def test_network_is_appendix_c():
+    from network import DeepQNetwork
+    net = DeepQNetwork(5, learning_rate=CAR.learning_rate, input_dimension=(3, 96, 96),
+                       batch_size=64, discount_factor=0.95, config=CAR)
+    shapes = {layer.name: tuple(layer.output.shape[1:]) for layer in net.model.layers}
+    assert shapes["conv1"] == (23, 23, 8) and shapes["pool1"] == (12, 12, 8)
+    assert shapes["conv2"] == (10, 10, 16) and shapes["pool2"] == (5, 5, 16)
+    assert shapes["flatten"] == (400,) and shapes["q_values"] == (5,)
+    assert [layer.units for layer in net.model.layers if hasattr(layer, "units")] == [400, 5]
+    assert len(net.model.losses) == 4 and all(float(loss) > 0 for loss in net.model.losses)
+    schedule = net.optimizer.learning_rate_schedule if hasattr(
+        net.optimizer, "learning_rate_schedule") else net.optimizer._learning_rate
+    for step, expected in ((0, 0.001), (200_000, 0.0007), (400_000, 0.00049)):
+        assert float(schedule(step)) == pytest.approx(expected, rel=1e-5)
+    dropout = DeepQNetwork(5, input_dimension=(3, 96, 96), config=CAR.replace(dropout=0.5))
+    assert any(layer.__class__.__name__ == "Dropout" for layer in dropout.model.layers)
+
+
+def test_early_stop_after_8_negative_rewards():
+    env, _ = environment.make_env(CAR)
+    env.reset(seed=0)
+    ends = []
+    for step in range(1, 40):
+        _, reward, terminated, truncated, info = env.step(3)  # [0, 0, 0]: the car stands still
+        ends.append((step, reward, terminated, info.get("early_stop", False)))
+        if terminated or truncated:
+            break
+    env.close()
+    # 10 steps of grace (the report's code), then 8 consecutive -0.3 (3 frames of -0.1 each)
+    assert ends[-1][0] == 10 + 8 and ends[-1][2] and ends[-1][3]
+    assert all(reward < 0 for _, reward, _, _ in ends[10:])
+    evaluation, _ = environment.make_env(CAR, for_eval=True)  # tests play whole episodes
+    assert not isinstance(evaluation, environment.EarlyStop)
+    evaluation.close()
+
+
+def test_reward_increment_rule():
+    from training import learn_reward
+    assert learn_reward(CAR, 3.2, 10) == pytest.approx(3.2 + 0.2 * 10)  # a tile: increment
+    assert learn_reward(CAR, -0.3, 10) == pytest.approx(-0.3)  # no tile: unchanged
+    every = CAR.replace(reward_increment_on="all")
+    assert learn_reward(every, -0.3, 10) == pytest.approx(-0.3 + 2.0)
+    assert learn_reward(CAR.replace(reward_increment=0.0), 3.2, 10) == pytest.approx(3.2)
+
+
+@pytest.fixture(scope="module")
+def car_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("car")
+    result = run_car("--steps", "300", "--seed", "0", "--run-dir", run_dir, "--json", "--set",
+                     "memory_size=2000", "learn_start=100", "eval_every=0", "plot_every=0")
+    assert result.returncode == 0, result.stderr[-3000:]
+    return run_dir, result
+
+
+def test_cli_smoke_run_writes_everything(car_run):
+    run_dir, result = car_run
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert summary["steps"] == 300 and summary["training_count"] > 0
+    for name in ("checkpoint.h5", "checkpoint.replay.npz", "log.csv", "car_training.png",
+                 "train_plot.png", "preprocessed.png"):
+        assert (run_dir / name).stat().st_size > 0, name
+    rows = list(csv.DictReader(open(run_dir / "log.csv")))
+    assert rows and {"episode", "score", "steps", "epsilon", "avg100"} <= set(rows[0])
+    assert "2 envs" in result.stdout
+
+
+def test_logged_score_is_the_raw_reward(car_run):
+    """The replay holds reward + 0.2 * step on tile steps; the log holds the env's score."""
+    run_dir, _ = car_run
+    first_score = float(next(csv.DictReader(open(run_dir / "log.csv")))["score"])
+    with np.load(run_dir / "checkpoint.replay.npz") as replay:
+        for lane in (0, 1):
+            rewards, terminals = replay[f"lane{lane}_rewards"], replay[f"lane{lane}_terminals"]
+            valid = replay[f"lane{lane}_valid"]
+            length = int(np.flatnonzero(~valid)[0])  # episode 1's transitions come first
+            stored = rewards[:length].astype(np.float64)
+            steps = np.arange(1, length + 1)
+            raw = np.where(stored > 0, stored - 0.2 * steps, stored)
+            if abs(raw.sum() - first_score) < 1e-3 * max(1, abs(first_score)):
+                assert (stored > raw).any()  # the increment was applied to some steps
+                return
+    pytest.fail("no lane's first episode matches the first logged score")
+
+
+def test_results_and_resume(car_run, tmp_path):
+    run_dir, _ = car_run
+    result = run_car("results", "--load", run_dir / "checkpoint.h5", "--episodes", "2",
+                     "--out", tmp_path, "--json")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert " ± " in result.stdout
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert summary["episodes"] == 2 and len(summary["scores"]) == 2
+    for name in ("test_scores.png", "test_histogram.png", "test_scores.csv"):
+        assert (tmp_path / name).stat().st_size > 0
+    resumed = run_car("--load", run_dir / "checkpoint.h5", "--steps", "40", "--json")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "replay memory restored" in resumed.stdout
+    assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 340
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--set", "car_actions=7"], "choose 5 or 12"),
+    (["--env", "CartPole-v1"], "drives CarRacing"),
+    (["results", "--load", "nothing.h5"], "no such checkpoint"),
+    (["results", "--episodes", "0", "--load", "x.h5"], "at least 1"),
+    (["plot", "/nonexistent"], "no log.csv"),
+])
+def test_car_user_errors(args, fragment):
+    result = run_car(*args)
+    assert result.returncode == 2, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in result.stderr

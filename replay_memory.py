@@ -12,12 +12,13 @@ import numpy as np
 
 
 class ReplayMemory:
-    def __init__(self, capacity, frame_shape, frame_dtype, history, rng):
+    def __init__(self, capacity, frame_shape, frame_dtype, history, rng, n_step=1, gamma=0.99):
         if capacity < 2:
             raise ValueError("replay capacity must be at least 2")
         self.capacity = int(capacity)
         self.history = int(history)
         self.rng = rng
+        self.n_step, self.gamma = int(n_step), float(gamma)
         self.frames = np.zeros((self.capacity, *frame_shape), dtype=frame_dtype)
         self.actions = np.zeros(self.capacity, dtype=np.int32)
         self.rewards = np.zeros(self.capacity, dtype=np.float32)
@@ -112,11 +113,34 @@ class ReplayMemory:
         return frames[:, 0] if self.history == 1 else frames
 
     def sample(self, batch_size):
-        """(states, actions, rewards, next_states, terminals) as NumPy arrays."""
+        """(states, actions, rewards, next_states, terminals) as NumPy arrays; with n_step > 1
+        the rewards are n-step returns and a sixth array holds each one's discount gamma^k."""
         idx = self.sample_indices(batch_size)
+        if self.n_step > 1:
+            returns, next_idx, terminals, discounts = self.n_step_returns(idx)
+            return (self.states(idx), self.actions[idx], returns, self.states(next_idx),
+                    terminals.astype(np.float32), discounts)
         next_idx = (idx + 1) % self.capacity
         return (self.states(idx), self.actions[idx], self.rewards[idx], self.states(next_idx),
                 self.terminals[idx].astype(np.float32))
+
+    def n_step_returns(self, idx):
+        """Sum of up to n discounted rewards from each slot, stopping at a terminal step or at
+        the episode's last frame (a truncation bootstraps from it); returns (returns, index of
+        the state to bootstrap from, terminal, gamma^k for k steps summed)."""
+        returns = np.zeros(idx.shape, np.float32)
+        discounts = np.ones(idx.shape, np.float32)
+        terminal = np.zeros(idx.shape, np.bool_)
+        alive = np.ones(idx.shape, np.bool_)
+        last = idx.copy()
+        for j in range(self.n_step):
+            slot = (idx + j) % self.capacity
+            returns += np.where(alive, discounts * self.rewards[slot], 0.0).astype(np.float32)
+            last = np.where(alive, slot, last)
+            terminal |= alive & self.terminals[slot]
+            discounts = np.where(alive, discounts * self.gamma, discounts).astype(np.float32)
+            alive &= ~self.terminals[slot] & self.valid[(slot + 1) % self.capacity]
+        return returns, (last + 1) % self.capacity, terminal, discounts
 
     # --- persistence: plain arrays, never pickled
     def state_dict(self):
@@ -147,10 +171,11 @@ class MultiLaneMemory:
     """One `ReplayMemory` per parallel env (capacity split evenly), so every env's episodes stay
     contiguous; a minibatch draws from the lanes in proportion to what they hold."""
 
-    def __init__(self, capacity, frame_shape, frame_dtype, history, rng, lanes):
+    def __init__(self, capacity, frame_shape, frame_dtype, history, rng, lanes, n_step=1,
+                 gamma=0.99):
         self.rng = rng
-        self.lanes = [ReplayMemory(capacity // lanes, frame_shape, frame_dtype, history, rng)
-                      for _ in range(lanes)]
+        self.lanes = [ReplayMemory(capacity // lanes, frame_shape, frame_dtype, history, rng,
+                                   n_step, gamma) for _ in range(lanes)]
 
     def lane(self, i):
         return self.lanes[i]
@@ -174,7 +199,8 @@ class MultiLaneMemory:
         sizes = np.array([len(lane) for lane in self.lanes], dtype=np.float64)
         counts = self.rng.multinomial(batch_size, sizes / sizes.sum())
         parts = [lane.sample(int(n)) for lane, n in zip(self.lanes, counts) if n]
-        return tuple(np.concatenate(arrays) for arrays in zip(*parts))
+        order = self.rng.permutation(batch_size)  # a burst's minibatches mix the lanes
+        return tuple(np.concatenate(arrays)[order] for arrays in zip(*parts))
 
     def state_dict(self):
         return {f"lane{i}_{key}": value for i, lane in enumerate(self.lanes)

@@ -178,7 +178,7 @@ def restore(path, agent, meta, with_replay=True):
     shapes = [w.shape for w in networks.model.get_weights()]
     if [w.shape for w in loaded.get_weights()] != shapes:
         raise UserError(f"{path}: its network's layers do not match the settings stored with it")
-    networks.model.set_weights(loaded.get_weights())
+    networks.set_weights(loaded.get_weights())
     with h5py.File(path, "r") as handle:
         group = handle[GROUP]
         networks.target_model.set_weights(_read_arrays(group, "target_weights"))

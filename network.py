@@ -44,12 +44,31 @@ def thesis_cnn(inputs, config):
     return x
 
 
+def dense_initializers(config, fan_in):
+    """initializer=torch draws kernel and bias from U(+-1/sqrt(fan_in)), PyTorch's nn.Linear
+    default (what SB3's networks start from); glorot is Keras's default with zero biases."""
+    if config.initializer != "torch":
+        return {}
+    bound = 1.0 / np.sqrt(fan_in)
+    return {"kernel_initializer": keras.initializers.VarianceScaling(1 / 3, "fan_in", "uniform"),
+            "bias_initializer": keras.initializers.RandomUniform(-bound, bound)}
+
+
 @network_builder("mlp")
 def mlp(inputs, config):
     x = layers.Flatten()(inputs) if len(inputs.shape) > 2 else inputs
-    for units in config.hidden_units:
-        x = layers.Dense(units, activation="relu")(x)
+    for i, units in enumerate(config.hidden_units):
+        x = layers.Dense(units, activation="relu", name=f"hidden_{i}",
+                         **dense_initializers(config, x.shape[-1]))(x)
     return x
+
+
+def input_normalization(inputs, bounds):
+    """A Normalization layer mapping the observation box [low, high] to [-1, 1], so the saved
+    model takes raw observations (fixed mean and variance: no weights, no adapt())."""
+    low, high = (np.asarray(b, dtype=np.float64).reshape(inputs.shape[1:]) for b in bounds)
+    return layers.Normalization(mean=(low + high) / 2, variance=((high - low) / 2) ** 2,
+                                name="normalize")(inputs)
 
 
 def regularizer(config):
@@ -59,7 +78,8 @@ def regularizer(config):
 def q_head(x, total_action, config):
     """Q-values from the last hidden layer: plain, or dueling (Wang et al. 2016) built from
     standard layers only, so the saved model loads without this project's code."""
-    dense = dict(dtype="float32", kernel_regularizer=regularizer(config))
+    dense = dict(dtype="float32", kernel_regularizer=regularizer(config),
+                 **dense_initializers(config, x.shape[-1]))
     if not config.dueling:
         return layers.Dense(total_action, name="q_values", **dense)(x)
     value = layers.Dense(1, name="value", **dense)(x)
@@ -73,7 +93,7 @@ def q_head(x, total_action, config):
 class DeepQNetwork:
     def __init__(self, total_action, learning_rate=0.00025, input_dimension=(4, 84, 84),
                  batch_size=32, discount_factor=0.99, load_path=None, config=None,
-                 input_dtype="uint8"):
+                 input_dtype="uint8", observation_bounds=None):
         from config import Config  # the thesis's keyword arguments win over the config's
         config = (config or Config()).replace(learning_rate=learning_rate, batch_size=batch_size,
                                               discount_factor=discount_factor)
@@ -85,6 +105,7 @@ class DeepQNetwork:
         self.input_dimension = tuple(input_dimension)
         self.input_dtype = tf.as_dtype(input_dtype)
         self.load_path = load_path
+        self.observation_bounds = observation_bounds
         keras.mixed_precision.set_global_policy(config.precision)
         self.model = self.build_network()
         self.target_model = self.build_network()
@@ -96,13 +117,17 @@ class DeepQNetwork:
         if load_path is not None:
             self.model.load_weights(load_path)
         self.update_target()
+        self.actor = NumpyPolicy.for_model(self.model, config)
 
     def build_network(self):
         inputs = keras.Input(self.input_dimension, dtype=self.input_dtype.name, name="state")
         name = self.config.network
         if name not in NETWORKS and name in hooks.NETWORK_MODULES:
             importlib.import_module(hooks.NETWORK_MODULES[name])  # registers the builder
-        hidden = NETWORKS[name](inputs, self.config)
+        x = inputs
+        if self.config.normalize_inputs:
+            x = input_normalization(inputs, self.observation_bounds)
+        hidden = NETWORKS[name](x, self.config)
         outputs = q_head(hidden, self.total_action, self.config)
         return keras.Model(inputs, outputs, name="deep_q_network")
 
@@ -117,37 +142,63 @@ class DeepQNetwork:
         return keras.optimizers.RMSprop(schedule, **clip)
 
     def _compile_functions(self):
-        state_spec = tf.TensorSpec((None, *self.input_dimension), self.input_dtype)
-        batch = [state_spec, tf.TensorSpec((None,), tf.int32), tf.TensorSpec((None,), tf.float32),
-                 state_spec, tf.TensorSpec((None,), tf.float32)]
-        self._train = tf.function(self._train_step, input_signature=batch)
+        state = (None, None, *self.input_dimension)  # (bursts, batch, state...)
+        burst = [tf.TensorSpec(state, self.input_dtype), tf.TensorSpec((None, None), tf.int32),
+                 tf.TensorSpec((None, None), tf.float32), tf.TensorSpec(state, self.input_dtype),
+                 tf.TensorSpec((None, None), tf.float32), tf.TensorSpec((None, None), tf.float32),
+                 tf.TensorSpec((), tf.int64), tf.TensorSpec((), tf.int64)]
+        self._burst = tf.function(self._train_burst, input_signature=burst)
         self._forward = tf.function(lambda s: self.model(s, training=False),
-                                    input_signature=[state_spec])
+                                    input_signature=[tf.TensorSpec(state[1:], self.input_dtype)])
         self._sync = tf.function(self._assign_target)
 
-    def targets(self, rewards, next_states, terminals):
-        """y = r + gamma * max_a' Q_target(s', a') * (1 - terminal); with Double DQN the action
-        is the online network's argmax and its value the target network's."""
-        next_target = self.target_model(next_states, training=False)
+    def next_values(self, next_states):
+        """The operator over the next state's Q-values: max (with Double DQN: the online net's
+        argmax, valued by the target net) or mellowmax, log(mean(exp(w q))) / w (Asadi and
+        Littman 2017). target_network=False takes them from the online net (DeepMellow)."""
+        evaluator = self.target_model if self.config.target_network else self.model
+        next_q = evaluator(next_states, training=False)
+        if self.config.operator == "mellowmax":
+            omega = self.config.mellowmax_omega
+            count = tf.math.log(tf.cast(tf.shape(next_q)[1], next_q.dtype))
+            return (tf.reduce_logsumexp(omega * next_q, axis=1) - count) / omega
         if self.config.double_dqn:
             best = tf.argmax(self.model(next_states, training=False), axis=1, output_type=tf.int32)
-            next_value = tf.gather(next_target, best, batch_dims=1)
-        else:
-            next_value = tf.reduce_max(next_target, axis=1)
-        return rewards + self.discount_factor * (1.0 - terminals) * next_value
+            return tf.gather(next_q, best, batch_dims=1)
+        return tf.reduce_max(next_q, axis=1)
 
-    def _train_step(self, states, actions, rewards, next_states, terminals):
-        y = tf.stop_gradient(self.targets(rewards, next_states, terminals))
+    def targets(self, rewards, next_states, terminals, discounts=None):
+        """y = r + discount * next value * (1 - terminal). The discount is gamma, or gamma^k
+        for an n-step return that ended after k steps."""
+        discounts = self.discount_factor if discounts is None else discounts
+        next_value = tf.cast(self.next_values(next_states), tf.float32)
+        return rewards + discounts * (1.0 - terminals) * next_value
+
+    def _gradient_steps(self, states, actions, rewards, next_states, terminals, discounts):
+        """The targets of one minibatch, then `epochs` gradient steps on it (thesis case B)."""
+        y = tf.stop_gradient(self.targets(rewards, next_states, terminals, discounts))
         loss = tf.constant(0.0)
         for _ in tf.range(self.config.epochs):
             with tf.GradientTape() as tape:
                 q = tf.gather(self.model(states, training=True), actions, batch_dims=1)
-                loss = self.loss_fn(y, q)
+                loss = self.loss_fn(y, tf.cast(q, tf.float32))
                 regular = self.model.losses
                 total = loss + tf.add_n(regular) if regular else loss
             grads = tape.gradient(total, self.model.trainable_variables)
             self.optimizer.apply(grads, self.model.trainable_variables)
         return loss
+
+    def _train_burst(self, states, actions, rewards, next_states, terminals, discounts,
+                     sync_every, done):
+        """K minibatches in one compiled call; the target syncs inside the graph every
+        `sync_every` training steps (0 = never), counted from `done` steps already taken."""
+        losses = tf.TensorArray(tf.float32, size=tf.shape(actions)[0])
+        for k in tf.range(tf.shape(actions)[0]):
+            losses = losses.write(k, self._gradient_steps(
+                states[k], actions[k], rewards[k], next_states[k], terminals[k], discounts[k]))
+            if sync_every > 0 and (done + tf.cast(k, tf.int64) + 1) % sync_every == 0:
+                self._assign_target()
+        return losses.stack()
 
     def _assign_target(self):
         for target, online in zip(self.target_model.variables, self.model.variables):
@@ -155,20 +206,81 @@ class DeepQNetwork:
 
     def train(self, batch, target=None):
         """One compiled gradient step (or `epochs` of them) on a sampled minibatch.
-        `batch` is (states, actions, rewards, next_states, terminals); `target` is accepted for
-        the thesis's signature and must be this network's target model."""
+        `batch` is (states, actions, rewards, next_states, terminals[, discounts]); `target`
+        is accepted for the thesis's signature and must be this network's target model."""
         if target is not None and target is not self.target_model:
             raise ValueError("train() uses this network's own target_model")
-        states, actions, rewards, next_states, terminals = batch
-        return float(self._train(states, actions.astype(np.int32), rewards.astype(np.float32),
-                                 next_states, terminals.astype(np.float32)))
+        return float(self.train_burst([np.asarray(part)[None] for part in batch])[0])
+
+    def train_burst(self, batches, sync_every=0, done=0):
+        """Minibatches stacked on a leading axis (K, B, ...), trained in one call; returns
+        the K losses. Discounts default to gamma (one-step returns)."""
+        states, actions, rewards, next_states, terminals = batches[:5]
+        discounts = batches[5] if len(batches) > 5 else np.full(
+            actions.shape, self.discount_factor, np.float32)
+        losses = self._burst(states, actions.astype(np.int32), rewards.astype(np.float32),
+                             next_states, terminals.astype(np.float32),
+                             discounts.astype(np.float32), np.int64(sync_every), np.int64(done))
+        if self.actor is not None:
+            self.actor.refresh()
+        return losses.numpy()
 
     def predict(self, state):
         """Q-values for one state (shape input_dimension) or a batch of them."""
         state = np.asarray(state)
         single = state.ndim == len(self.input_dimension)
-        q = self._forward(state[None] if single else state).numpy()
+        batch = state[None] if single else state
+        q = self.actor(batch) if self.actor is not None else self._forward(batch).numpy()
         return q[0] if single else q
 
     def update_target(self):
         self._sync()
+
+    def set_weights(self, weights):
+        """The online network's weights (and the NumPy actor's copy of them)."""
+        self.model.set_weights(weights)
+        if self.actor is not None:
+            self.actor.refresh()
+
+
+class NumpyPolicy:
+    """The MLP's forward pass in NumPy from a copy of its weights: for a small network one act
+    costs microseconds, where a compiled TensorFlow call costs its dispatch overhead. Refreshed
+    after every training burst; bit-for-bit the model's function up to float rounding."""
+
+    def __init__(self, model, dueling):
+        self.model, self.dueling = model, dueling
+        names = [layer.name for layer in model.layers]
+        self.hidden = [model.get_layer(n) for n in names if n.startswith("hidden_")]
+        self.head = ([model.get_layer("value"), model.get_layer("advantage")] if dueling
+                     else [model.get_layer("q_values")])
+        self.norm = model.get_layer("normalize") if "normalize" in names else None
+        self.refresh()
+
+    @classmethod
+    def for_model(cls, model, config):
+        plain = (config.network == "mlp" and config.precision == "float32"
+                 and len(model.inputs[0].shape) == 2)
+        return cls(model, config.dueling) if plain else None
+
+    def refresh(self):
+        def weights(layer):
+            return layer.kernel.numpy(), layer.bias.numpy()
+        self.hidden_weights = [weights(layer) for layer in self.hidden]
+        self.head_weights = [weights(layer) for layer in self.head]
+        if self.norm is not None:
+            mean = np.asarray(self.norm.mean).reshape(-1)
+            self.shift, self.scale = mean, 1.0 / np.sqrt(np.asarray(self.norm.variance).reshape(-1))
+
+    def __call__(self, states):
+        x = np.asarray(states, dtype=np.float32)
+        if self.norm is not None:
+            x = ((x - self.shift) * self.scale).astype(np.float32)
+        for kernel, bias in self.hidden_weights:
+            x = np.maximum(x @ kernel + bias, 0.0)
+        if not self.dueling:
+            kernel, bias = self.head_weights[0]
+            return x @ kernel + bias
+        (vk, vb), (ak, ab) = self.head_weights
+        advantage = x @ ak + ab
+        return (x @ vk + vb) + advantage - advantage.mean(axis=1, keepdims=True)

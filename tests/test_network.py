@@ -84,8 +84,11 @@ def test_dueling_head_is_value_plus_centred_advantage():
     net = DeepQNetwork(3, input_dimension=(1,), config=config, input_dtype="float32")
     net.model.get_layer("value").set_weights([np.zeros((1, 1)), np.array([2.0])])
     net.model.get_layer("advantage").set_weights([np.zeros((1, 3)), np.array([1.0, 2.0, 6.0])])
+    net.set_weights(net.model.get_weights())  # the NumPy actor takes the new weights too
     # mean advantage 3: Q = 2 + (1-3, 2-3, 6-3) = (0, 1, 5), whatever the hidden layer gives.
-    assert net.predict(np.zeros(1, np.float32)) == pytest.approx([0.0, 1.0, 5.0])
+    state = np.zeros((1, 1), np.float32)
+    assert net.predict(state[0]) == pytest.approx([0.0, 1.0, 5.0])
+    assert net.model(state).numpy()[0] == pytest.approx([0.0, 1.0, 5.0])
 
 
 def test_load_path_loads_weights_as_the_thesis_constructor_does(tmp_path):
@@ -96,5 +99,6 @@ def test_load_path_loads_weights_as_the_thesis_constructor_does(tmp_path):
                           load_path=tmp_path / "weights.h5")
     state = np.linspace(-1, 1, 4).astype(np.float32)
     assert np.array_equal(saved.predict(state), loaded.predict(state))
-    assert np.array_equal(loaded.target_model.predict(state[None], verbose=0)[0],
-                          loaded.predict(state))  # the target starts as a copy
+    assert np.allclose(loaded.target_model.predict(state[None], verbose=0)[0],
+                       loaded.predict(state), rtol=1e-5, atol=1e-6)  # the target starts as a copy
+    # (predict is the MLP's NumPy actor: equal to Keras's forward pass up to float rounding)

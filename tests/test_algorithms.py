@@ -1,0 +1,172 @@
+"""Exact values, computed by hand, for each algorithm option: Double DQN, mellowmax without a
+target network, n-step returns, MSE and Huber, Adam and RMSprop, gradient-norm clipping, the
+fused training burst and the target-sync units.
+
+The network is a 2-input MLP with one hidden layer of 2 units set to the identity (ReLU of a
+positive state is the state), so Q(s) = s @ W + b with W and b chosen here."""
+import numpy as np
+import pytest
+
+from agent import Agent
+from config import preset
+from network import DeepQNetwork
+from replay_memory import ReplayMemory
+
+GAMMA = 0.9
+ONLINE = np.array([[1.0, 0.0, 2.0], [0.0, 3.0, 1.0]])  # Q(s) = s @ W
+TARGET = np.array([[0.5, 4.0, 0.0], [2.0, 0.0, 1.0]])
+
+
+def tiny(online=ONLINE, target=TARGET, **changes):
+    config = preset("cartpole").replace(**{"hidden_units": (2,), "double_dqn": False, **changes})
+    net = DeepQNetwork(3, learning_rate=config.learning_rate, input_dimension=(2,),
+                       batch_size=2, discount_factor=GAMMA, config=config, input_dtype="float32")
+    for model, head in ((net.model, online), (net.target_model, target)):
+        model.set_weights([np.eye(2), np.zeros(2), head, np.zeros(3)])
+    net.set_weights(net.model.get_weights())
+    return net
+
+
+S = np.array([[1.0, 2.0], [3.0, 1.0]], np.float32)
+NEXT = np.array([[2.0, 1.0], [1.0, 1.0]], np.float32)
+ACTIONS = np.array([0, 2])
+REWARDS = np.array([1.0, -1.0], np.float32)
+TERMINALS = np.zeros(2, np.float32)
+
+
+def targets(net, discounts=None):
+    return net.targets(REWARDS, NEXT, TERMINALS, discounts).numpy()
+
+
+def test_max_target_uses_the_target_network():
+    # Q_target(NEXT) = [[3, 8, 1], [2.5, 4, 1]] -> max 8 and 4
+    assert targets(tiny()) == pytest.approx([1 + GAMMA * 8, -1 + GAMMA * 4])
+
+
+def test_double_dqn_values_the_online_argmax_with_the_target_network():
+    # Q_online(NEXT) = [[2, 3, 5], [1, 3, 3]]: argmax 2 and 1 (first of the tie);
+    # Q_target there: 1 and 4
+    assert targets(tiny(double_dqn=True)) == pytest.approx([1 + GAMMA * 1, -1 + GAMMA * 4])
+
+
+def test_mellowmax_without_target_network_uses_the_online_net():
+    net = tiny(operator="mellowmax", mellowmax_omega=2.0, target_network=False)
+    online_next = NEXT @ ONLINE  # [[2, 3, 5], [1, 3, 3]]
+    mellow = np.log(np.mean(np.exp(2.0 * online_next), axis=1)) / 2.0
+    assert targets(net) == pytest.approx(REWARDS + GAMMA * mellow, rel=1e-5)
+    assert mellow[0] < online_next[0].max()  # a softened max
+
+
+def test_n_step_discounts_replace_gamma_in_the_target():
+    discounts = np.array([GAMMA ** 3, GAMMA ** 2], np.float32)
+    assert targets(tiny(), discounts) == pytest.approx([1 + GAMMA ** 3 * 8, -1 + GAMMA ** 2 * 4])
+
+
+def first_loss(net):
+    batch = (S, ACTIONS, REWARDS, NEXT, TERMINALS)
+    return net.train(batch)
+
+
+def test_mse_and_huber_losses():
+    # q = Q_online(S)[a]: S[0] @ W[:, 0] = 1, S[1] @ W[:, 2] = 7; y = 8.2 and 2.6
+    errors = np.array([8.2 - 1.0, 2.6 - 7.0])
+    assert first_loss(tiny(loss="mse")) == pytest.approx(np.mean(errors ** 2), rel=1e-5)
+    huber = np.where(np.abs(errors) <= 1, 0.5 * errors ** 2, np.abs(errors) - 0.5)
+    assert first_loss(tiny(loss="huber")) == pytest.approx(np.mean(huber), rel=1e-5)
+
+
+def head_after_one_step(**changes):
+    net = tiny(learning_rate=0.01, **changes)
+    first_loss(net)
+    return net.model.get_weights()[2]
+
+
+def head_gradient():
+    """d mean((y - q)^2) / dW for the MSE loss: -(y - q) * s for the taken action's column."""
+    grad = np.zeros((2, 3))
+    grad[:, 0] += -(8.2 - 1.0) * S[0]
+    grad[:, 2] += -(2.6 - 7.0) * S[1]
+    return grad
+
+
+def test_adam_first_step_moves_each_weight_by_the_learning_rate():
+    step = head_after_one_step(optimizer="adam") - ONLINE
+    # Adam's first update is lr * g / (|g| + eps): the sign of the gradient times lr
+    assert step == pytest.approx(-0.01 * np.sign(head_gradient()), abs=1e-6)
+
+
+def test_rmsprop_first_step():
+    step = head_after_one_step(optimizer="rmsprop") - ONLINE
+    grad = head_gradient()
+    # velocity = 0.1 g^2 (rho 0.9): update lr * g / sqrt(0.1 g^2 + eps)
+    expected = -0.01 * grad / (np.sqrt(0.1 * grad ** 2) + 1e-7)
+    assert step == pytest.approx(expected, abs=1e-5)
+
+
+def test_gradient_norm_clipping_scales_the_gradient():
+    net = tiny(learning_rate=0.01, optimizer="rmsprop", grad_clip_norm=1.0)
+    first_loss(net)
+    grad = head_gradient()  # every kernel's and bias's gradient is part of the global norm
+    hidden, hidden_bias, head_bias = np.zeros((2, 2)), np.zeros(2), np.zeros(3)
+    for s, a, error in ((S[0], 0, 8.2 - 1.0), (S[1], 2, 2.6 - 7.0)):
+        hidden += np.outer(s, -error * ONLINE[:, a])  # identity hidden layer, ReLU active
+        hidden_bias += -error * ONLINE[:, a]
+        head_bias[a] += -error
+    norm = np.sqrt(sum((g ** 2).sum() for g in (grad, hidden, hidden_bias, head_bias)))
+    velocity = [v.numpy() for v in net.optimizer.variables if v.shape == (2, 3)][0]
+    assert velocity == pytest.approx(0.1 * (grad / norm) ** 2, rel=1e-4)
+
+
+def test_a_fused_burst_equals_single_steps_with_the_target_synced_between():
+    rng = np.random.default_rng(0)
+    batches = [rng.uniform(0, 1, (3, 2, 2)).astype(np.float32), rng.integers(0, 3, (3, 2)),
+               rng.normal(size=(3, 2)).astype(np.float32),
+               rng.uniform(0, 1, (3, 2, 2)).astype(np.float32), np.zeros((3, 2), np.float32)]
+    fused, single = tiny(optimizer="adam"), tiny(optimizer="adam")
+    losses = fused.train_burst(batches, sync_every=2, done=0)
+    for k in range(3):
+        assert single.train([part[k] for part in batches]) == pytest.approx(losses[k], rel=1e-5)
+        if k == 1:
+            single.update_target()
+    for a, b in zip(fused.model.get_weights() + fused.target_model.get_weights(),
+                    single.model.get_weights() + single.target_model.get_weights()):
+        assert a == pytest.approx(b, abs=1e-6)
+    assert fused.predict(S) == pytest.approx(fused.model(S).numpy(), abs=1e-5)  # NumPy actor
+
+
+def test_n_step_returns_across_an_episode_end_and_a_truncation():
+    memory = ReplayMemory(16, (1,), np.float32, 1, np.random.default_rng(0), n_step=3, gamma=0.5)
+    memory.start_episode(np.array([0.0]))
+    for reward, frame, terminal in ((1, 1, False), (2, 2, False), (3, 3, True)):
+        memory.add(0, reward, np.array([float(frame)]), terminal)
+    memory.start_episode(np.array([10.0]))
+    memory.add(0, 10, np.array([11.0]), False)
+    memory.add(0, 20, np.array([12.0]), False, episode_end=True)  # truncated
+    idx = np.array([0, 1, 2, 4, 5])  # slot 3 is episode 1's last frame, slot 6 episode 2's
+    returns, next_idx, terminal, discounts = memory.n_step_returns(idx)
+    assert returns == pytest.approx([1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3, 10 + 0.5 * 20, 20])
+    assert terminal.tolist() == [True, True, True, False, False]
+    assert memory.frames[next_idx, 0].tolist() == [3, 3, 3, 12, 12]  # never the next episode
+    assert discounts[3:] == pytest.approx([0.25, 0.5])
+
+
+def test_target_syncs_count_episodes_or_env_steps():
+    config = preset("cartpole").replace(hidden_units=(4,), target_update_unit="episodes",
+                                        target_update_every=2)
+    agent = Agent(2, input_dimension=(4,), memory_size=64, batch_size=8, config=config,
+                  frame_dtype=np.float32, seed=0)
+
+    def synced():
+        return all(np.array_equal(a, b) for a, b in zip(agent.networks.model.get_weights(),
+                                                        agent.networks.target_model.get_weights()))
+    agent.networks.set_weights([w + 1 for w in agent.networks.model.get_weights()])
+    agent.episode_ended(1)
+    assert not synced()
+    agent.episode_ended(2)
+    assert synced()
+    agent.config = agent.config.replace(target_update_unit="env_steps", target_update_every=3)
+    agent.networks.set_weights([w + 1 for w in agent.networks.model.get_weights()])
+    agent.update_epsilon(), agent.update_epsilon()
+    assert not synced()
+    agent.update_epsilon()
+    assert synced()

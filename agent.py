@@ -15,7 +15,7 @@ class Agent:
     def __init__(self, total_action, learning_rate=0.00025, input_dimension=(4, 84, 84),
                  batch_size=32, discount_factor=0.99, memory_size=1024, epsilon=1.0,
                  epsilon_decay=9e-7, load_path=None, config=None, frame_dtype=np.uint8,
-                 seed=None):
+                 seed=None, observation_bounds=None):
         from config import Config
         config = (config or Config()).replace(
             learning_rate=learning_rate, batch_size=batch_size, discount_factor=discount_factor,
@@ -34,12 +34,13 @@ class Agent:
         self.rng = np.random.default_rng(seed)
         stacked = config.frame_stack > 1
         frame_shape = self.input_dimension[1:] if stacked else self.input_dimension
+        n_step = dict(n_step=config.n_step, gamma=discount_factor)
         if config.num_envs > 1:
             self.memory = MultiLaneMemory(memory_size, frame_shape, frame_dtype,
-                                          config.frame_stack, self.rng, config.num_envs)
+                                          config.frame_stack, self.rng, config.num_envs, **n_step)
         else:
             self.memory = ReplayMemory(memory_size, frame_shape, frame_dtype,
-                                       config.frame_stack, self.rng)
+                                       config.frame_stack, self.rng, **n_step)
         # the exploration hook: probabilities of the random actions (None = uniform)
         self.random_weights = hooks.EXPLORATION[config.exploration](config, self.total_action)
         self.step_count = 0  # environment steps taken while training
@@ -48,7 +49,8 @@ class Agent:
         self.networks = DeepQNetwork(self.total_action, learning_rate=learning_rate,
                                      input_dimension=self.input_dimension, batch_size=batch_size,
                                      discount_factor=discount_factor, load_path=load_path,
-                                     config=config, input_dtype=np.dtype(frame_dtype).name)
+                                     config=config, input_dtype=np.dtype(frame_dtype).name,
+                                     observation_bounds=observation_bounds)
 
     def _newest_frame(self, state):
         return state[-1] if self.config.frame_stack > 1 else state
@@ -100,21 +102,47 @@ class Agent:
         return max(self.config.epsilon_min, self.epsilon_start - self.epsilon_decay * steps)
 
     def update_epsilon(self):
-        """One step of the thesis's linear decay to its floor, derived from the step count."""
+        """One step of the thesis's linear decay to its floor, derived from the step count;
+        the target syncs here when its interval counts env steps (as SB3's does)."""
         self.step_count += 1
         self.epsilon = self.epsilon_at(self.step_count)
+        if self._syncs_on("env_steps") and self.step_count % self.config.target_update_every == 0:
+            self.networks.update_target()
+
+    def episode_ended(self, episodes):
+        """The run's `episodes`-th episode ended: the assignment's per-episode target sync."""
+        if self._syncs_on("episodes") and episodes % self.config.target_update_every == 0:
+            self.networks.update_target()
+
+    def _syncs_on(self, unit):
+        return self.config.target_network and self.config.target_update_unit == unit
 
     def sample_exp_batch(self):
         return self.memory.sample(self.batch_size)
 
     def learn(self):
         """One training step on a sampled minibatch; syncs the target network on schedule."""
-        self.training_count += 1
-        self.last_loss = self.networks.train(self.sample_exp_batch(), self.networks.target_model)
-        if self.training_count % self.config.target_update_every == 0:
-            self.networks.update_target()
-        return self.last_loss
+        return float(self.learn_burst(1)[-1])
+
+    def learn_burst(self, steps):
+        """`steps` training steps on fresh minibatches in one compiled call (sampled together,
+        one vectorised draw); returns their losses."""
+        batch = self.memory.sample(steps * self.batch_size)
+        batches = [part.reshape(steps, self.batch_size, *part.shape[1:]) for part in batch]
+        sync = self.config.target_update_every if self._syncs_on("training_steps") else 0
+        losses = self.networks.train_burst(batches, sync, self.training_count)
+        self.training_count += steps
+        self.last_loss = float(losses[-1])
+        return losses
+
+    def gradient_steps_due(self):
+        """Training steps owed after this env step: gradient_steps every train_every steps
+        once learn_start transitions are stored."""
+        if not (len(self.memory) >= max(self.config.learn_start, self.batch_size)
+                and self.step_count % self.config.train_every == 0):
+            return 0
+        steps = self.config.gradient_steps
+        return self.config.train_every if steps == -1 else steps
 
     def ready_to_learn(self):
-        return (len(self.memory) >= max(self.config.learn_start, self.batch_size)
-                and self.step_count % self.config.train_every == 0)
+        return self.gradient_steps_due() > 0

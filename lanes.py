@@ -41,6 +41,7 @@ class Lanes:
         self.count = config.num_envs
         env, pipeline = environment.make_env(config)
         self.action_space = env.action_space
+        self.observation_space = env.observation_space
         self.pipelines = [pipeline] + [pipeline.copy() for _ in range(self.count - 1)]
         if self.count == 1:
             self.env, self.vector = env, None

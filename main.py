@@ -161,7 +161,20 @@ def video_env(env, folder):
                        disable_logger=True)
 
 
-def build_agent(config, pipeline, total_action):
+def observation_bounds(config, observation_space):
+    """The env's observation box for normalize_inputs (None when the setting is off)."""
+    if not config.normalize_inputs:
+        return None
+    import numpy as np
+    low, high = (np.asarray(getattr(observation_space, name, np.inf), dtype=np.float64)
+                 for name in ("low", "high"))
+    if not (np.isfinite(low).all() and np.isfinite(high).all()):
+        raise UserError(f"normalize_inputs: {config.env_id}'s observations have no finite "
+                        f"bounds to scale by; set normalize_inputs=0")
+    return low, high
+
+
+def build_agent(config, pipeline, total_action, observation_space=None):
     quiet_tensorflow()
     import keras
     import tensorflow as tf
@@ -173,7 +186,8 @@ def build_agent(config, pipeline, total_action):
                  input_dimension=pipeline.state_shape, batch_size=config.batch_size,
                  discount_factor=config.discount_factor, memory_size=config.memory_size,
                  epsilon=config.epsilon, epsilon_decay=config.epsilon_decay, config=config,
-                 frame_dtype=pipeline.frame_dtype, seed=config.seed)
+                 frame_dtype=pipeline.frame_dtype, seed=config.seed,
+                 observation_bounds=observation_bounds(config, observation_space))
 
 
 def load_plugins():
@@ -181,9 +195,10 @@ def load_plugins():
     import car_racing  # noqa: F401
 
 
-def restored_agent(args, config, meta, pipeline, total_action, evaluate_only):
+def restored_agent(args, config, meta, pipeline, total_action, evaluate_only,
+                   observation_space=None):
     """The agent, with --load's checkpoint restored into it when one is given."""
-    agent = build_agent(config, pipeline, total_action)
+    agent = build_agent(config, pipeline, total_action, observation_space)
     if meta is not None:
         import checkpoint
         replay_note = checkpoint.restore(args.load, agent, meta, with_replay=not evaluate_only)
@@ -214,7 +229,8 @@ def evaluate_checkpoint(args, episodes):
     note = environment.describe(config)
     if note:
         print(note, flush=True)
-    agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=True)
+    agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=True,
+                           observation_space=env.observation_space)
     import training
     stop = training.StopFlag().install()
     result = training.evaluate(agent, env, pipeline, config, episodes, stop=stop,
@@ -247,7 +263,8 @@ def run(args):
     if note:
         print(note, flush=True)
     check_memory(config, pipeline)
-    agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=False)
+    agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=False,
+                           observation_space=lanes.observation_space)
     import training
     stop = training.StopFlag().install()
     eval_env = evaluation_env(config, run_dir, args.video) if config.eval_every else None
@@ -262,9 +279,39 @@ def run(args):
         lanes.close()
     print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "
           f"{summary['episodes']} episodes)", flush=True)
+    if (config.final_eval_episodes and not summary["interrupted"]
+            and (not config.max_steps or agent.step_count >= config.max_steps)):
+        summary["final_eval"] = final_evaluation(agent, config, eval_env or evaluation_env(
+            config, run_dir, False), summary, stop)
     if args.json:
         print(json.dumps(summary))
     return 0
+
+
+def final_evaluation(agent, config, eval_env, summary, stop):
+    """The budget is spent: test for final_eval_episodes (with the best evaluation's weights
+    when final_eval_best, the assignment's best_weights) and say whether the env is solved."""
+    import gymnasium
+    import training
+    source = "the final weights"
+    best = summary.get("best_path")
+    if config.final_eval_best and best and Path(best).exists():
+        import keras
+        agent.networks.set_weights(
+            keras.models.load_model(best, compile=False, safe_mode=True).get_weights())
+        source = f"the best weights ({Path(best).name})"
+    env, pipeline = eval_env
+    result = training.evaluate(agent, env, pipeline, config, config.final_eval_episodes,
+                               stop=stop, seed=config.seed + 10_000)
+    threshold = gymnasium.spec(config.env_id).reward_threshold
+    verdict = ""
+    if threshold is not None:
+        result["solved"] = result["mean"] >= threshold
+        verdict = (f": solved (threshold {threshold:g})" if result["solved"]
+                   else f": not solved (threshold {threshold:g})")
+    print(f"Final evaluation with {source}: {result['mean']:.1f} ± {result['std']:.1f} over "
+          f"{result['episodes']} episodes{verdict}", flush=True)
+    return result
 
 
 def plot_command(argv):

@@ -51,6 +51,7 @@ class Run:
         state = state or {}
         self.episode = int(state.get("episode", 0))
         self.best_mean = float(state.get("best_mean", -math.inf))
+        self.best_path = state.get("best_path")  # the best evaluation's checkpoint
         self.wall_offset = float(state.get("wall_time", 0.0))
         self.started = time.time()
         self.scores = []
@@ -64,7 +65,8 @@ class Run:
         return self.wall_offset + time.time() - self.started
 
     def state(self):
-        return {"episode": self.episode, "best_mean": self.best_mean, "wall_time": self.wall_time()}
+        return {"episode": self.episode, "best_mean": self.best_mean,
+                "best_path": self.best_path, "wall_time": self.wall_time()}
 
     def open_log(self, step_count):
         """Continue log.csv: rows after the checkpoint's step (an interrupted tail) are dropped."""
@@ -154,7 +156,8 @@ def _evaluate_and_keep_best(agent, eval_env, config, run, stop, seed):
     _scalars(run, config, agent.step_count, {"eval/mean": result["mean"]})
     if config.best_by == "eval" and result["mean"] > run.best_mean:
         run.best_mean = result["mean"]
-        save_checkpoint(agent, run, config, run.dir / f"{result['mean']:.1f}_best.h5", False)
+        path = save_checkpoint(agent, run, config, run.dir / f"{result['mean']:.1f}_best.h5", False)
+        run.best_path = str(path) if path else run.best_path
     return result
 
 
@@ -166,7 +169,8 @@ def _keep_best_average(agent, run, config):
     average = float(np.mean(run.scores[-100:]))
     if average > run.best_mean:
         run.best_mean = average
-        save_checkpoint(agent, run, config, run.dir / "best.h5", False)
+        path = save_checkpoint(agent, run, config, run.dir / "best.h5", False)
+        run.best_path = str(path) if path else run.best_path
 
 
 def _plot(run, config):
@@ -203,15 +207,15 @@ def learn_reward(config, reward, episode_steps):
 
 
 def _learn(agent, times):
-    losses = []
-    for _ in range(times):
-        loss = agent.learn()
-        if not math.isfinite(loss):
-            raise TrainingError(f"non-finite loss ({loss}) at step {agent.step_count:,}, "
-                                f"training step {agent.training_count:,}; the last good "
-                                f"checkpoint is kept (try a lower learning_rate)")
-        losses.append(loss)
-    return losses
+    if not times:
+        return []
+    losses = agent.learn_burst(times)
+    if not np.isfinite(losses).all():
+        bad = float(losses[~np.isfinite(losses)][0])
+        raise TrainingError(f"non-finite loss ({bad}) at step {agent.step_count:,}, "
+                            f"training step {agent.training_count:,}; the last good "
+                            f"checkpoint is kept (try a lower learning_rate)")
+    return losses.tolist()
 
 
 def _start_episode(run, lane_index, pipeline, observation, info):
@@ -235,6 +239,8 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
     tick, tick_steps = time.time(), 0
 
     def budget_left():
+        if config.max_steps and agent.step_count >= config.max_steps:
+            return False
         if steps:
             return done["steps"] < steps
         if episodes:
@@ -270,7 +276,7 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
                                    step.terminated or lost_life, step.truncated,
                                    episode_end=step.ended, lane=i)
             agent.update_epsilon()
-            owed += agent.ready_to_learn()
+            owed += agent.gradient_steps_due()
             if not lanes.parallel:
                 learn_owed()
             episode.state = next_state
@@ -282,6 +288,7 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
                 save_checkpoint(agent, run, config)
             if step.ended:
                 run.episode += 1
+                agent.episode_ended(run.episode)
                 done["episodes"] += 1
                 tick_steps += episode.steps
                 run.scores.append(episode.score)
@@ -304,7 +311,7 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
     run.close()
     return {"steps": agent.step_count, "episodes": run.episode, "training_count":
             agent.training_count, "epsilon": agent.epsilon, "checkpoint": str(path),
-            "interrupted": stop.requested, "last_eval": last_eval}
+            "interrupted": stop.requested, "last_eval": last_eval, "best_path": run.best_path}
 
 
 def _log_episode(agent, run, config, episode, tick, tick_steps):

@@ -22,7 +22,7 @@ def test_thesis_schedule_reaches_the_floor_after_a_million_steps():
 
 def test_max_q_breaks_ties_at_random(tiny_config):
     agent = make_agent(tiny_config)
-    agent.networks.model.set_weights([np.zeros_like(w) for w in agent.networks.model.get_weights()])
+    agent.networks.set_weights([np.zeros_like(w) for w in agent.networks.model.get_weights()])
     picks = {agent.max_q(np.zeros(4, np.float32)) for _ in range(50)}
     assert picks == {0, 1}
 
@@ -31,7 +31,7 @@ def test_testing_uses_epsilon_test(tiny_config):
     agent = make_agent(tiny_config.replace(epsilon_test=0.0))
     bias = np.array([0.0, 1.0])
     weights = agent.networks.model.get_weights()
-    agent.networks.model.set_weights([np.zeros_like(w) for w in weights[:-1]] + [bias])
+    agent.networks.set_weights([np.zeros_like(w) for w in weights[:-1]] + [bias])
     agent.epsilon = 1.0
     assert all(agent.choose_action(np.zeros(4, np.float32), testing=True) == 1 for _ in range(30))
     assert {agent.choose_action(np.zeros(4, np.float32)) for _ in range(60)} == {0, 1}

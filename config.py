@@ -24,11 +24,16 @@ class Config:
     network: str = "thesis_cnn"  # thesis_cnn | mlp | car_cnn (car_racing)
     hidden_units: tuple = (512,)  # dense layers after the convolutions (or of the MLP)
     dueling: bool = False  # value + advantage - mean(advantage) head
+    initializer: str = "glorot"  # glorot (Keras) | torch: U(+-1/sqrt(fan_in)), kernel and bias
     learning_rate: float = 0.00025  # thesis ALPHA
     optimizer: str = "rmsprop"  # rmsprop | adam
     loss: str = "mse"  # mse | huber
     grad_clip_norm: float = 0.0  # 0 = off
     double_dqn: bool = False  # argmax from the online net, value from the target net
+    operator: str = "max"  # max | mellowmax: the operator over next Q-values in the target
+    mellowmax_omega: float = 10.0  # mellowmax: log(mean(exp(omega * q))) / omega
+    target_network: bool = True  # False: targets from the online net (DeepMellow)
+    normalize_inputs: bool = False  # a layer maps the env's observation bounds to [-1, 1]
     epochs: int = 1  # gradient steps on each sampled batch (thesis table 6.1, case B: 100)
     precision: str = "float32"  # float32 | mixed_bfloat16
     l2_regularization: float = 0.0  # L2 factor on every kernel of the networks that use it
@@ -46,7 +51,10 @@ class Config:
     learn_start: int = 200  # memory size before learning starts
     exploration: str = "uniform"  # how random actions are drawn: uniform | gas (car_racing)
     train_every: int = 4  # learn every N steps
-    target_update_every: int = 500  # training steps between target syncs
+    gradient_steps: int = 1  # gradient steps each time it learns; -1 = train_every of them
+    n_step: int = 1  # n-step returns from the replay memory
+    target_update_every: int = 500  # target syncs every N of target_update_unit
+    target_update_unit: str = "training_steps"  # training_steps | env_steps | episodes
     # --- environment and preprocessing
     frame_stack: int = 4  # INPUT_DIMS[0]
     frame_size: int = 84  # IMG_SIZE
@@ -69,6 +77,9 @@ class Config:
     gas_weight: float = 15.0  # exploration=gas: a gas action's weight, the others' is 1
     # --- schedule
     max_episodes: int = 50000  # thesis MAX_EPISODE; --steps / --episodes limit one invocation
+    max_steps: int = 0  # the run's total env-step budget (0 = none), resumes included
+    final_eval_episodes: int = 0  # test episodes (epsilon_test) when the budget is spent
+    final_eval_best: bool = False  # play the final test with the best evaluation's weights
     eval_every: int = 10000  # steps between evaluations; 0 = never
     eval_episodes: int = 0  # episodes per evaluation; 0 = use eval_frames
     eval_frames: int = 140000  # the thesis's evaluation budget (figure 5.43)
@@ -119,12 +130,66 @@ PRESETS = {
     ),
 }
 
+
+
+def _classic(**changes):
+    """Classic control: vector observations fed as they are, evaluated with epsilon 0."""
+    base = dict(network="mlp", frame_stack=1, clip_rewards=False, watchdog_steps=0,
+                epsilon_test=0.0, eval_every=10_000, eval_episodes=10, final_eval_episodes=100,
+                checkpoint_every=50_000, plot_every=50, max_episodes=1_000_000,
+                tensorboard=False)
+    return Config(**{**base, **changes})
+
+
+def _zoo(env_id, steps, learning_rate, batch_size, buffer_size, learning_starts, gamma,
+         target_update_interval, train_freq, gradient_steps, exploration_fraction,
+         exploration_final_eps):
+    """rl-baselines3-zoo's DQN block (hyperparams/dqn.yml) under this project's names, with
+    SB3's DQN defaults: MLP [256, 256] initialised as PyTorch does, Adam, Huber loss, gradient
+    norm 10, no Double DQN, the target synced every N env steps, epsilon linear from 1 over a
+    fraction of the budget. The final test plays the best evaluation's weights (the zoo's
+    best_model)."""
+    return _classic(
+        env_id=env_id, max_steps=steps, hidden_units=(256, 256), initializer="torch",
+        final_eval_best=True, optimizer="adam",
+        learning_rate=learning_rate, loss="huber", grad_clip_norm=10.0, batch_size=batch_size,
+        memory_size=buffer_size, learn_start=learning_starts, discount_factor=gamma,
+        target_update_every=target_update_interval, target_update_unit="env_steps",
+        train_every=train_freq, gradient_steps=gradient_steps, epsilon=1.0,
+        epsilon_decay=(1.0 - exploration_final_eps) / (exploration_fraction * steps),
+        epsilon_min=exploration_final_eps)
+
+
+PRESETS.update({
+    # Assignment 002: the 2-32-32-3 network (1,251 parameters), policy and target networks
+    # with the target synced every N episodes, decaying epsilon, the best weights kept. The
+    # rest is tuned here until it solves MountainCar-v0 (mean >= -110 over 100 episodes).
+    "mountain_car": _classic(
+        env_id="MountainCar-v0", max_steps=120_000, hidden_units=(32, 32), double_dqn=True,
+        normalize_inputs=True, optimizer="adam", learning_rate=4e-3, loss="huber",
+        grad_clip_norm=10.0, batch_size=128, memory_size=10_000, learn_start=1_000,
+        discount_factor=0.99, n_step=5, target_update_every=3, target_update_unit="episodes",
+        train_every=16, gradient_steps=8, epsilon_decay=0.93 / 24_000, epsilon_min=0.07,
+        eval_every=2_500, eval_episodes=20, final_eval_best=True),
+    "cartpole_zoo": _zoo("CartPole-v1", 50_000, 2.3e-3, 64, 100_000, 1_000, 0.99, 10, 256, 128,
+                         0.16, 0.04),
+    "mountain_car_zoo": _zoo("MountainCar-v0", 120_000, 4e-3, 128, 10_000, 1_000, 0.98, 600,
+                             16, 8, 0.2, 0.07),
+    "lunar_lander_zoo": _zoo("LunarLander-v3", 100_000, 6.3e-4, 128, 50_000, 0, 0.99, 250, 4,
+                             -1, 0.12, 0.1),
+    "acrobot_zoo": _zoo("Acrobot-v1", 100_000, 6.3e-4, 128, 50_000, 0, 0.99, 250, 4, -1, 0.12,
+                        0.1),
+})
+
 CHOICES = {
     "optimizer": ("rmsprop", "adam"),
     "loss": ("mse", "huber"),
     "precision": ("float32", "mixed_bfloat16"),
     "reward_increment_on": ("positive", "all"),
     "best_by": ("eval", "avg100"),
+    "operator": ("max", "mellowmax"),
+    "initializer": ("glorot", "torch"),
+    "target_update_unit": ("training_steps", "env_steps", "episodes"),
 }
 
 
@@ -137,8 +202,8 @@ def _registered_choices():
 
 POSITIVE = ("learning_rate", "batch_size", "memory_size", "train_every", "target_update_every",
             "frame_stack", "frame_size", "epochs", "checkpoint_every", "max_episodes", "num_envs",
-            "action_repeat", "lr_decay_rate")
-NON_NEGATIVE = ("epsilon_decay", "learn_start", "watchdog_steps", "eval_every", "eval_episodes",
+            "action_repeat", "lr_decay_rate", "n_step", "mellowmax_omega")
+NON_NEGATIVE = ("max_steps", "final_eval_episodes", "epsilon_decay", "learn_start", "watchdog_steps", "eval_every", "eval_episodes",
                 "eval_frames", "plot_every", "grad_clip_norm", "l2_regularization",
                 "lr_decay_steps", "max_negative_rewards", "early_stop_grace", "reward_increment")
 UNIT_INTERVAL = ("discount_factor", "epsilon", "epsilon_min", "epsilon_test")
@@ -191,6 +256,12 @@ def validate(config):
             raise UserError(f"{name}={getattr(config, name)}: must be between 0 and 1")
     if not config.hidden_units or min(config.hidden_units) <= 0:
         raise UserError(f"hidden_units={config.hidden_units}: give positive sizes, e.g. 256,256")
+    if config.gradient_steps == 0 or config.gradient_steps < -1:
+        raise UserError(f"gradient_steps={config.gradient_steps}: give a positive count or -1 "
+                        f"(as many as train_every)")
+    if config.operator == "mellowmax" and config.double_dqn:
+        raise UserError("operator=mellowmax replaces the max that Double DQN splits; "
+                        "set double_dqn=0 or operator=max")
     if config.car_actions not in (5, 12):
         raise UserError(f"car_actions={config.car_actions}: choose 5 or 12 (report 003, appendix B)")
     if config.gas_weight < 1:

@@ -1,0 +1,54 @@
+"""The MountainCar assignment's preset and the zoo presets."""
+import json
+
+import numpy as np
+import pytest
+
+from config import PRESETS
+from tests.conftest import run_main
+
+
+def test_zoo_presets_carry_the_zoo_hyperparameters():
+    cartpole, mountain = PRESETS["cartpole_zoo"], PRESETS["mountain_car_zoo"]
+    assert (cartpole.learning_rate, cartpole.batch_size, cartpole.memory_size,
+            cartpole.train_every, cartpole.gradient_steps, cartpole.target_update_every,
+            cartpole.epsilon_min, cartpole.max_steps) == (2.3e-3, 64, 100_000, 256, 128, 10,
+                                                          0.04, 50_000)
+    # epsilon reaches its floor after exploration_fraction of the budget (0.16 * 50k)
+    assert cartpole.epsilon - cartpole.epsilon_decay * 8_000 == pytest.approx(0.04)
+    assert (mountain.discount_factor, mountain.train_every, mountain.gradient_steps,
+            mountain.target_update_every, mountain.target_update_unit) == (0.98, 16, 8, 600,
+                                                                           "env_steps")
+    assert PRESETS["lunar_lander_zoo"].gradient_steps == -1
+    for name in ("cartpole_zoo", "mountain_car_zoo", "lunar_lander_zoo", "acrobot_zoo"):
+        assert PRESETS[name].hidden_units == (256, 256) and not PRESETS[name].double_dqn
+
+
+def test_mountain_car_checkpoint_maps_raw_observations_in_plain_keras(tmp_path):
+    trained = run_main("--config", "mountain_car", "--steps", "300", "--seed", "0",
+                       "--run-dir", tmp_path, "--set", "learn_start=128", "eval_every=0",
+                       "--json")
+    assert trained.returncode == 0, trained.stderr[-2000:]
+    summary = json.loads(trained.stdout.strip().splitlines()[-1])
+    assert summary["training_count"] > 0
+    import keras
+    model = keras.models.load_model(tmp_path / "checkpoint.h5", compile=False)
+    assert model.count_params() == 1_251  # the assignment's summary table: 96 + 1,056 + 99
+    raw = np.array([[-0.5, 0.0], [0.6, 0.07]], np.float32)  # as MountainCar-v0 gives them
+    q = model(raw).numpy()
+    assert q.shape == (2, 3) and np.isfinite(q).all()
+    # the normalisation is inside the model: the box's corner maps to (1, 1)
+    assert model.get_layer("normalize")(raw).numpy()[1] == pytest.approx([1.0, 1.0])
+
+
+def test_normalize_inputs_needs_finite_bounds(tmp_path):
+    refused = run_main("--config", "cartpole_zoo", "--steps", "10", "--run-dir", tmp_path,
+                       "--set", "normalize_inputs=1")
+    assert refused.returncode == 2
+    assert "no finite bounds" in refused.stderr and "Traceback" not in refused.stderr
+
+
+def test_mellowmax_and_double_dqn_are_refused_together(tmp_path):
+    refused = run_main("--config", "mountain_car", "--steps", "10", "--run-dir", tmp_path,
+                       "--set", "operator=mellowmax")
+    assert refused.returncode == 2 and "double_dqn" in refused.stderr

@@ -20,8 +20,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-VENV = ROOT / "bench" / ".sb3-venv"
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+from sb3 import ensure_sb3, run_sb3  # noqa: E402
 
 SB3_CODE = r"""
 import json, sys, time
@@ -50,33 +51,22 @@ print(json.dumps({"steps_per_s": steps / wall, "wall": wall,
 """
 
 
-def ensure_sb3():
-    python = VENV / "bin" / "python"
-    if not python.exists():
-        subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
-        pip = [str(python), "-m", "pip", "install", "-q"]
-        subprocess.run(pip + ["torch==2.13.0"], check=True)
-        subprocess.run(pip + ["stable-baselines3", "gymnasium[atari]", "opencv-python-headless"],
-                       check=True)
-    return python
-
-
 def ours(steps, precision):
     """One in-process run of the project's training loop; returns steps/s and bytes/transition."""
     code = f"""
 import json, sys, time
 sys.path.insert(0, {str(ROOT)!r})
-import main, environment, training
+import main, lanes, training
 args = main.parse_args(["--steps", "{steps}", "--seed", "0", "--set", "epsilon=0.1",
                         "epsilon_min=0.1", "eval_every=0", "plot_every=0", "tensorboard=0",
                         "checkpoint_every=1000000000", "save_replay=0", "precision={precision}"])
 config, _ = main.resolve_config(args)
-env, pipeline = environment.make_env(config)
-agent = main.build_agent(config, pipeline, env.action_space.n)
+lanes = lanes.Lanes(config)
+agent = main.build_agent(config, lanes.pipeline, lanes.action_space.n)
 import tempfile
 run = training.Run(tempfile.mkdtemp())
 start = time.perf_counter()
-training.train(agent, env, pipeline, config, run, steps={steps})
+training.train(agent, lanes, config, run, steps={steps})
 wall = time.perf_counter() - start
 print(json.dumps({{"steps_per_s": {steps} / wall, "wall": wall,
                   "bytes_per_transition": agent.memory.nbytes / agent.memory.capacity}}))
@@ -88,11 +78,7 @@ print(json.dumps({{"steps_per_s": {steps} / wall, "wall": wall,
 
 
 def sb3(python, steps):
-    out = subprocess.run([str(python), "-c", SB3_CODE, str(steps)], capture_output=True,
-                         text=True, cwd="/tmp")
-    if out.returncode:
-        sys.exit(out.stderr[-3000:])
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_sb3(python, SB3_CODE, steps)
 
 
 def main():

@@ -107,12 +107,12 @@ class Agent:
         self.step_count += 1
         self.epsilon = self.epsilon_at(self.step_count)
         if self._syncs_on("env_steps") and self.step_count % self.config.target_update_every == 0:
-            self.networks.update_target()
+            self.networks.sync_if_changed()
 
     def episode_ended(self, episodes):
         """The run's `episodes`-th episode ended: the assignment's per-episode target sync."""
         if self._syncs_on("episodes") and episodes % self.config.target_update_every == 0:
-            self.networks.update_target()
+            self.networks.sync_if_changed()
 
     def _syncs_on(self, unit):
         return self.config.target_network and self.config.target_update_unit == unit

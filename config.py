@@ -36,6 +36,7 @@ class Config:
     normalize_inputs: bool = False  # a layer maps the env's observation bounds to [-1, 1]
     epochs: int = 1  # gradient steps on each sampled batch (thesis table 6.1, case B: 100)
     precision: str = "float32"  # float32 | mixed_bfloat16
+    jit_compile: bool = False  # XLA for the training burst (faster for MLPs, slower for CNNs)
     l2_regularization: float = 0.0  # L2 factor on every kernel of the networks that use it
     dropout: float = 0.0  # dropout rate after the hidden dense layer (car_cnn)
     lr_decay_rate: float = 1.0  # ExponentialDecay: lr * rate ** (training_step / decay_steps)
@@ -137,7 +138,7 @@ def _classic(**changes):
     base = dict(network="mlp", frame_stack=1, clip_rewards=False, watchdog_steps=0,
                 epsilon_test=0.0, eval_every=10_000, eval_episodes=10, final_eval_episodes=100,
                 checkpoint_every=50_000, plot_every=50, max_episodes=1_000_000,
-                tensorboard=False)
+                tensorboard=False, jit_compile=True)
     return Config(**{**base, **changes})
 
 

@@ -147,7 +147,8 @@ class DeepQNetwork:
                  tf.TensorSpec((None, None), tf.float32), tf.TensorSpec(state, self.input_dtype),
                  tf.TensorSpec((None, None), tf.float32), tf.TensorSpec((None, None), tf.float32),
                  tf.TensorSpec((), tf.int64), tf.TensorSpec((), tf.int64)]
-        self._burst = tf.function(self._train_burst, input_signature=burst)
+        self._burst = tf.function(self._train_burst, input_signature=burst,
+                                  jit_compile=self.config.jit_compile)
         self._forward = tf.function(lambda s: self.model(s, training=False),
                                     input_signature=[tf.TensorSpec(state[1:], self.input_dtype)])
         self._sync = tf.function(self._assign_target)
@@ -221,6 +222,7 @@ class DeepQNetwork:
         losses = self._burst(states, actions.astype(np.int32), rewards.astype(np.float32),
                              next_states, terminals.astype(np.float32),
                              discounts.astype(np.float32), np.int64(sync_every), np.int64(done))
+        self.weights_changed = True
         if self.actor is not None:
             self.actor.refresh()
         return losses.numpy()
@@ -235,10 +237,18 @@ class DeepQNetwork:
 
     def update_target(self):
         self._sync()
+        self.weights_changed = False
+
+    def sync_if_changed(self):
+        """update_target unless the online net is unchanged since the last sync (an env-step
+        interval shorter than the training interval would copy the same weights again)."""
+        if self.weights_changed:
+            self.update_target()
 
     def set_weights(self, weights):
         """The online network's weights (and the NumPy actor's copy of them)."""
         self.model.set_weights(weights)
+        self.weights_changed = True
         if self.actor is not None:
             self.actor.refresh()
 

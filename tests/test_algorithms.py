@@ -117,12 +117,13 @@ def test_gradient_norm_clipping_scales_the_gradient():
     assert velocity == pytest.approx(0.1 * (grad / norm) ** 2, rel=1e-4)
 
 
-def test_a_fused_burst_equals_single_steps_with_the_target_synced_between():
+@pytest.mark.parametrize("jit_compile", [False, True])
+def test_a_fused_burst_equals_single_steps_with_the_target_synced_between(jit_compile):
     rng = np.random.default_rng(0)
     batches = [rng.uniform(0, 1, (3, 2, 2)).astype(np.float32), rng.integers(0, 3, (3, 2)),
                rng.normal(size=(3, 2)).astype(np.float32),
                rng.uniform(0, 1, (3, 2, 2)).astype(np.float32), np.zeros((3, 2), np.float32)]
-    fused, single = tiny(optimizer="adam"), tiny(optimizer="adam")
+    fused, single = tiny(optimizer="adam", jit_compile=jit_compile), tiny(optimizer="adam")
     losses = fused.train_burst(batches, sync_every=2, done=0)
     for k in range(3):
         assert single.train([part[k] for part in batches]) == pytest.approx(losses[k], rel=1e-5)

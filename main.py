@@ -5,6 +5,7 @@
     python main.py --load checkpoints/RUN/checkpoint.h5 --steps 1000   # continue it
     python main.py --load checkpoints/RUN/checkpoint.h5 --evaluate 10  # test it
     python main.py plot checkpoints/RUN             # redraw the plots from log.csv
+    python main.py plot RUN_A RUN_B RUN_C --out seeds.png   # mean and spread of several runs
 
 Every user mistake is one line on stderr and exit code 2; it is detected before TensorFlow is
 imported wherever possible.
@@ -315,14 +316,25 @@ def final_evaluation(agent, config, eval_env, summary, stop):
 
 
 def plot_command(argv):
-    if len(argv) != 1:
-        raise UserError("usage: python main.py plot RUN_DIR")
-    run_dir = Path(argv[0])
-    if not (run_dir / "log.csv").exists():
-        raise UserError(f"{run_dir}: no log.csv there; give a run folder made by main.py")
+    """`plot RUN` redraws a run's plots; `plot RUN RUN ... [--out F]` draws several runs (seeds
+    of one preset) as their mean and spread."""
+    out = None
+    if "--out" in argv:
+        at = argv.index("--out")
+        if at + 1 >= len(argv):
+            raise UserError("plot --out needs a file name, e.g. --out seeds.png")
+        out, argv = argv[at + 1], argv[:at] + argv[at + 2:]
+    if not argv:
+        raise UserError("usage: python main.py plot RUN_DIR [RUN_DIR ...] [--out FILE]")
+    for run in argv:
+        if not (Path(run) / "log.csv").exists():
+            raise UserError(f"{run}: no log.csv there; give a run folder made by main.py")
     import plotting
-    for path in plotting.plot_run(run_dir):
-        print(path)
+    if len(argv) == 1 and out is None:
+        for path in plotting.plot_run(Path(argv[0])):
+            print(path)
+    else:
+        print(plotting.seeds_figure(argv, out or "seeds.png"))
     return 0
 
 

@@ -64,3 +64,26 @@ def plot_run(run_dir):
     for mode, path in enumerate(paths):
         plot(x, y, z, mode, path)
     return paths
+
+
+def seeds_figure(run_dirs, filename, window=20):
+    """Several runs of one preset (seeds): the mean over runs of each run's last-`window`
+    episode average, on a common env-step grid, with the min-max band; returns the path."""
+    curves = []
+    for run_dir in run_dirs:
+        rows = read_log(Path(run_dir) / "log.csv")
+        steps = np.array([int(r["steps"]) for r in rows])
+        curves.append((steps, running_average([float(r["score"]) for r in rows], window)))
+    end = min(steps[-1] for steps, _ in curves)
+    grid = np.linspace(0, end, 200)
+    values = np.array([np.interp(grid, steps, average) for steps, average in curves])
+    fig, ax = plt.subplots()
+    ax.fill_between(grid, values.min(axis=0), values.max(axis=0), alpha=0.3, label="min-max")
+    ax.plot(grid, values.mean(axis=0), label=f"mean of {len(curves)} runs")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(f"training score (average of the last {window} episodes)")
+    ax.set_title(Path(filename).stem)
+    ax.legend()
+    fig.savefig(filename, dpi=100)
+    plt.close(fig)
+    return Path(filename)

@@ -39,6 +39,9 @@ def test_mountain_car_checkpoint_maps_raw_observations_in_plain_keras(tmp_path):
     assert q.shape == (2, 3) and np.isfinite(q).all()
     # the normalisation is inside the model: the box's corner maps to (1, 1)
     assert model.get_layer("normalize")(raw).numpy()[1] == pytest.approx([1.0, 1.0])
+    plotted = run_main("plot", tmp_path, tmp_path, "--out", tmp_path / "seeds.png")
+    assert plotted.returncode == 0, plotted.stderr[-2000:]
+    assert (tmp_path / "seeds.png").stat().st_size > 1000
 
 
 def test_normalize_inputs_needs_finite_bounds(tmp_path):

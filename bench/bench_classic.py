@@ -109,7 +109,7 @@ def main():
         rows.append((name, preset_name, runs))
     print(f"\nseed {args.seed}, median of {args.repeats} ({os.cpu_count()} CPUs); "
           f"test: 100 episodes, epsilon 0")
-    print(f"{'case':<14}{'loop':<22}{'steps/s':>9}{'wall s':>9}{'test':>18}{'vs SB3':>9}")
+    print(f"{'case':<14}{'loop':<24}{'steps/s':>9}{'wall s':>9}{'vs SB3':>9}   test of each repeat")
     for name, preset_name, runs in rows:
         base = statistics.median(r["steps_per_s"] for r in runs["sb3"]) if runs["sb3"] else None
         for loop, results in runs.items():
@@ -117,10 +117,10 @@ def main():
                 continue
             rate = statistics.median(r["steps_per_s"] for r in results)
             wall = statistics.median(r["wall"] for r in results)
-            test = f"{results[-1]['mean']:.1f} ± {results[-1]['std']:.1f}"
+            test = " / ".join(f"{r['mean']:.1f} ± {r['std']:.1f}" for r in results)
             label = f"ours ({preset_name})" if loop == "ours" else "SB3 DQN"
             ratio = f"{rate / base:.2f}x" if base and loop == "ours" else ""
-            print(f"{name:<14}{label:<22}{rate:>9.0f}{wall:>9.1f}{test:>18}{ratio:>9}")
+            print(f"{name:<14}{label:<24}{rate:>9.0f}{wall:>9.1f}{ratio:>9}   {test}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,66 @@
+"""Nothing lost: a run killed (SIGKILL) at random moments, checkpoint writes included, always
+leaves a newest checkpoint that loads and resumes. The bench (`bench/bench_kill.py`) runs 20
+such trials; CI runs a few."""
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+
+from tests.conftest import ROOT, run_main
+
+TRAIN = ["--config", "cartpole", "--seed", "0", "--steps", "100000", "--set", "tensorboard=0",
+         "checkpoint_every=150", "plot_every=5"]
+
+
+def kill_trials(run_dir, trials, seed=0):
+    """Start (or resume) a run, SIGKILL it after a random delay, check the newest checkpoint
+    loads and holds at least the previous one's steps; returns how many checks were made."""
+    rng = random.Random(seed)
+    checked, last_step = 0, 0
+    for _ in range(trials):
+        checkpoint = run_dir / "checkpoint.h5"
+        resume = ["--load", str(checkpoint)] if checkpoint.exists() else ["--run-dir", str(run_dir)]
+        args = TRAIN[2:] if resume[0] == "--load" else TRAIN
+        process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), *resume, *args],
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for line in process.stdout:  # past TensorFlow's start-up: the loop is running
+            if line.startswith("Eps: "):
+                break
+        time.sleep(rng.uniform(0.0, 3.0))
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=30)
+        if checkpoint.exists():
+            tested = run_main("--load", checkpoint, "--evaluate", "1", "--json")
+            assert tested.returncode == 0, tested.stderr[-2000:]
+            step = int(re.search(r"step ([\d,]+)", tested.stdout).group(1).replace(",", ""))
+            assert step >= last_step  # a kill never loses a checkpoint already written
+            checked, last_step = checked + 1, step
+    return checked
+
+
+def test_sigkill_at_random_moments_leaves_a_loadable_checkpoint(tmp_path):
+    assert kill_trials(tmp_path, trials=3) >= 2
+    resumed = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "50", "--json")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+
+
+def test_ctrl_c_during_an_evaluation_checkpoints_and_exits_0(tmp_path):
+    # an evaluation that would never end (1e9 frames) starts at step 600
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
+         "--run-dir", str(tmp_path), "--set", "tensorboard=0", "eval_every=600",
+         "eval_episodes=0", "eval_frames=1000000000", "learn_start=100000"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in process.stdout:  # epsilon falls by 0.95e-4 a step: 0.948 is step ~550
+        if line.startswith("Eps: ") and float(line.split("epsilon")[1].split()[0]) <= 0.948:
+            break
+    time.sleep(3)  # now inside the evaluation
+    started = time.time()
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=60)
+    assert process.returncode == 0, err[-2000:]
+    assert time.time() - started < 15
+    assert "SIGINT: saving a checkpoint" in out and "Evaluation at step" not in out
+    assert (tmp_path / "checkpoint.h5").exists()

@@ -7,6 +7,7 @@ Epsilon is a pure function of the step counter, so a resumed run continues the s
 import numpy as np
 
 import hooks
+from errors import TrainingError
 from network import DeepQNetwork
 from replay_memory import MultiLaneMemory, ReplayMemory
 
@@ -32,6 +33,9 @@ class Agent:
         self.batch_size = batch_size
         self.memory_size = memory_size
         self.rng = np.random.default_rng(seed)
+        # tests and evaluations draw from their own generator: playing them never changes
+        # what training draws next
+        self.test_rng = np.random.default_rng(None if seed is None else seed + 1)
         stacked = config.frame_stack > 1
         frame_shape = self.input_dimension[1:] if stacked else self.input_dimension
         n_step = dict(n_step=config.n_step, gamma=discount_factor)
@@ -67,17 +71,19 @@ class Agent:
         end = (terminate or truncated) if episode_end is None else episode_end
         memory.add(action, reward, self._newest_frame(next), terminate, end)
 
-    def random_action(self):
+    def random_action(self, rng=None):
+        rng = rng or self.rng
         if self.random_weights is None:
-            return int(self.rng.integers(self.total_action))
-        return int(self.rng.choice(self.total_action, p=self.random_weights))
+            return int(rng.integers(self.total_action))
+        return int(rng.choice(self.total_action, p=self.random_weights))
 
     def choose_action(self, state, testing=False):
         """Epsilon-greedy; epsilon_test (0.05 in the thesis) when testing."""
         epsilon = self.config.epsilon_test if testing else self.epsilon
-        if self.rng.random() <= epsilon:
-            return self.random_action()
-        return self.max_q(state)
+        rng = self.test_rng if testing else self.rng
+        if rng.random() <= epsilon:
+            return self.random_action(rng)
+        return self.max_q(state, rng)
 
     def choose_actions(self, states):
         """Epsilon-greedy for several envs' states: one batched forward pass for the greedy ones."""
@@ -90,13 +96,17 @@ class Agent:
                 actions[i] = self._argmax(q)
         return actions
 
-    def max_q(self, state):
+    def max_q(self, state, rng=None):
         """The greedy action, ties broken at random (thesis figure 5.19)."""
-        return self._argmax(self.networks.predict(state))
+        return self._argmax(self.networks.predict(state), rng)
 
-    def _argmax(self, q_values):
+    def _argmax(self, q_values, rng=None):
+        if not np.isfinite(q_values).all():
+            raise TrainingError(f"non-finite Q-values ({q_values.tolist()}) at step "
+                                f"{self.step_count:,}; the last good checkpoint is kept "
+                                f"(try a lower learning_rate)")
         best = np.flatnonzero(q_values == q_values.max())
-        return int(best[0] if best.size == 1 else self.rng.choice(best))
+        return int(best[0] if best.size == 1 else (rng or self.rng).choice(best))
 
     def epsilon_at(self, steps):
         return max(self.config.epsilon_min, self.epsilon_start - self.epsilon_decay * steps)

@@ -94,6 +94,7 @@ def save(path, agent, state, with_replay=False):
         group.attrs["meta"] = json.dumps(meta)
         group.attrs["settings"] = agent.config.to_json()
         group.attrs["rng"] = json.dumps(agent.rng.bit_generator.state)
+        group.attrs["test_rng"] = json.dumps(agent.test_rng.bit_generator.state)
         _write_arrays(group, "target_weights", networks.target_model.get_weights())
         _write_arrays(group, "optimizer", [v.numpy() for v in networks.optimizer.variables])
         group.attrs["crc32"] = _checksum(handle)
@@ -187,7 +188,11 @@ def restore(path, agent, meta, with_replay=True):
             raise UserError(f"{path}: optimizer state does not fit (optimizer setting changed?)")
         for variable, value in zip(networks.optimizer.variables, optimizer_values):
             variable.assign(value)
+        if not networks.config.lr_decay_steps:  # a constant rate: the settings' (--set) wins
+            networks.optimizer.learning_rate = networks.config.learning_rate
         agent.rng.bit_generator.state = json.loads(group.attrs["rng"])
+        if "test_rng" in group.attrs:
+            agent.test_rng.bit_generator.state = json.loads(group.attrs["test_rng"])
     agent.step_count = int(meta["step_count"])
     agent.training_count = int(meta["training_count"])
     agent.epsilon = agent.epsilon_at(agent.step_count)

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from tests.test_checkpoint import make_agent
 
@@ -49,3 +50,22 @@ def test_learn_counts_and_syncs_the_target(tiny_config):
     synced = all(np.array_equal(a, b) for a, b in zip(
         agent.networks.model.get_weights(), agent.networks.target_model.get_weights()))
     assert agent.training_count == 2 and changed and synced
+
+
+def test_tests_draw_from_their_own_generator(tiny_config):
+    agent = make_agent(tiny_config.replace(epsilon_test=0.5))
+    before = agent.rng.bit_generator.state
+    for _ in range(20):
+        agent.choose_action(np.zeros(4, np.float32), testing=True)
+    assert agent.rng.bit_generator.state == before
+    agent.choose_action(np.zeros(4, np.float32))
+    assert agent.rng.bit_generator.state != before
+
+
+def test_non_finite_q_values_stop_with_the_step(tiny_config):
+    from errors import TrainingError
+    agent = make_agent(tiny_config.replace(epsilon_test=0.0))
+    agent.networks.set_weights([np.full_like(w, np.nan) for w in agent.networks.model.get_weights()])
+    agent.step_count = 1234
+    with pytest.raises(TrainingError, match="non-finite Q-values .* at step 1,234"):
+        agent.choose_action(np.zeros(4, np.float32), testing=True)

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from config import apply_overrides, preset, validate
-from errors import UserError
+from errors import TrainingError, UserError
 from preprocessing import preprocess, shift  # noqa: F401  (the thesis's names live here too)
 
 ARCHITECTURE = ("network", "hidden_units", "dueling", "frame_stack", "frame_size", "optimizer")
@@ -348,12 +348,9 @@ def guarded(command):
     except KeyboardInterrupt:
         print("stopped without a checkpoint (second interrupt)", file=sys.stderr)
         return 130
-    except Exception as error:
-        import training
-        if isinstance(error, training.TrainingError):
-            print(f"error: {error}", file=sys.stderr)
-            return 1
-        raise
+    except TrainingError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
 
 
 def main(argv=None, prog="main.py", epilog=None):

@@ -16,13 +16,10 @@ from PIL import Image
 import checkpoint
 import hooks
 import plotting
+from errors import TrainingError  # noqa: F401  (training.TrainingError, as before)
 
 LOG_FIELDS = ["episode", "steps", "episode_steps", "score", "epsilon", "loss", "training_count",
               "avg100", "wall_time"]
-
-
-class TrainingError(Exception):
-    """Training cannot go on (a non-finite loss, say); the last good checkpoint is kept."""
 
 
 class StopFlag:

@@ -64,3 +64,16 @@ def test_ctrl_c_during_an_evaluation_checkpoints_and_exits_0(tmp_path):
     assert time.time() - started < 15
     assert "SIGINT: saving a checkpoint" in out and "Evaluation at step" not in out
     assert (tmp_path / "checkpoint.h5").exists()
+
+
+def test_a_non_finite_loss_stops_with_exit_1_and_keeps_the_checkpoint(tmp_path):
+    trained = run_main("--config", "cartpole", "--seed", "0", "--steps", "300", "--run-dir",
+                       tmp_path, "--set", "tensorboard=0", "learn_start=100")
+    assert trained.returncode == 0, trained.stderr[-2000:]
+    saved = (tmp_path / "checkpoint.h5").read_bytes()
+    exploded = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "300",
+                        "--set", "learning_rate=1e30")
+    assert exploded.returncode == 1
+    message = exploded.stderr.strip().splitlines()
+    assert len(message) == 1 and "non-finite loss" in message[0] and "at step" in message[0]
+    assert (tmp_path / "checkpoint.h5").read_bytes() == saved

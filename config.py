@@ -158,22 +158,23 @@ def _zoo(env_id, steps, learning_rate, batch_size, buffer_size, learning_starts,
         target_update_every=target_update_interval, target_update_unit="env_steps",
         train_every=train_freq, gradient_steps=gradient_steps, epsilon=1.0,
         epsilon_decay=(1.0 - exploration_final_eps) / (exploration_fraction * steps),
-        epsilon_min=exploration_final_eps)
+        epsilon_min=exploration_final_eps, eval_every=5_000)
 
 
 PRESETS.update({
     # Assignment 002: the 2-32-32-3 network (1,251 parameters), policy and target networks
     # with the target synced every N episodes, decaying epsilon, the best weights kept. The
     # rest is tuned here until it solves MountainCar-v0 (mean >= -110 over 100 episodes) on
-    # seeds 0-2: the zoo's MountainCar block plus 5-step returns, gamma 0.99 and a 50k memory
-    # (each of those was needed for one seed or another), and the best of 20-episode
-    # evaluations every 2,500 steps (played on a separate env, not counted in the budget).
+    # seeds 0-2: the zoo's MountainCar block plus 5-step returns, gamma 0.99, a 50k memory and
+    # one gradient step per env step (8 every 8; each was needed for one seed or another), and
+    # the best of 20-episode evaluations every 2,500 steps (played on a separate env, not
+    # counted in the budget).
     "mountain_car": _classic(
         env_id="MountainCar-v0", max_steps=120_000, hidden_units=(32, 32), double_dqn=True,
         normalize_inputs=True, optimizer="adam", learning_rate=4e-3, loss="huber",
         grad_clip_norm=10.0, batch_size=128, memory_size=50_000, learn_start=1_000,
         discount_factor=0.99, n_step=5, target_update_every=3, target_update_unit="episodes",
-        train_every=16, gradient_steps=8, epsilon_decay=0.93 / 24_000, epsilon_min=0.07,
+        train_every=8, gradient_steps=8, epsilon_decay=0.93 / 24_000, epsilon_min=0.07,
         eval_every=2_500, eval_episodes=20, final_eval_best=True),
     "cartpole_zoo": _zoo("CartPole-v1", 50_000, 2.3e-3, 64, 100_000, 1_000, 0.99, 10, 256, 128,
                          0.16, 0.04),

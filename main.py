@@ -256,14 +256,21 @@ def run(args):
         check_video()
     note = environment.describe(config)
     run_dir = writable_run_dir(args, config)
-    lanes = lanes_module.Lanes(config)
-    pipeline, total_action = lanes.pipeline, int(lanes.action_space.n)
-    if meta is not None:
-        import checkpoint
-        checkpoint.check_fits(args.load, meta, pipeline.state_shape, total_action, config.env_id)
-    if note:
-        print(note, flush=True)
-    check_memory(config, pipeline)
+    empty_before = not any(run_dir.iterdir())
+    try:
+        lanes = lanes_module.Lanes(config)
+        pipeline, total_action = lanes.pipeline, int(lanes.action_space.n)
+        if meta is not None:
+            import checkpoint
+            checkpoint.check_fits(args.load, meta, pipeline.state_shape, total_action,
+                                  config.env_id)
+        if note:
+            print(note, flush=True)
+        check_memory(config, pipeline)
+    except UserError:
+        if empty_before and not any(run_dir.iterdir()):
+            run_dir.rmdir()  # a refused start leaves no empty run folder behind
+        raise
     agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=False,
                            observation_space=lanes.observation_space)
     import training

@@ -148,3 +148,10 @@ def test_video_without_moviepy_is_a_user_error():
         pytest.skip("moviepy is installed here")
     assert_user_error(run_main("--config", "cartpole", "--video", "--steps", "10"),
                       "needs moviepy")
+
+
+def test_a_refused_start_leaves_no_empty_run_folder(tmp_path):
+    run_dir = tmp_path / "new-run"
+    assert_user_error(run_main("--env", "Pendulum-v1", "--config", "cartpole", "--run-dir",
+                               run_dir), "discrete actions")
+    assert not run_dir.exists()

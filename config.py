@@ -132,7 +132,6 @@ PRESETS = {
 }
 
 
-
 def _classic(**changes):
     """Classic control: vector observations fed as they are, evaluated with epsilon 0."""
     base = dict(network="mlp", frame_stack=1, clip_rewards=False, watchdog_steps=0,
@@ -208,8 +207,9 @@ def _registered_choices():
 POSITIVE = ("learning_rate", "batch_size", "memory_size", "train_every", "target_update_every",
             "frame_stack", "frame_size", "epochs", "checkpoint_every", "max_episodes", "num_envs",
             "action_repeat", "lr_decay_rate", "n_step", "mellowmax_omega")
-NON_NEGATIVE = ("max_steps", "final_eval_episodes", "epsilon_decay", "learn_start", "watchdog_steps", "eval_every", "eval_episodes",
-                "eval_frames", "plot_every", "grad_clip_norm", "l2_regularization",
+NON_NEGATIVE = ("max_steps", "final_eval_episodes", "epsilon_decay", "learn_start",
+                "watchdog_steps", "eval_every", "eval_episodes", "eval_frames", "plot_every",
+                "grad_clip_norm", "l2_regularization",
                 "lr_decay_steps", "max_negative_rewards", "early_stop_grace", "reward_increment")
 UNIT_INTERVAL = ("discount_factor", "epsilon", "epsilon_min", "epsilon_test")
 

@@ -289,8 +289,9 @@ def run(args):
           f"{summary['episodes']} episodes)", flush=True)
     if (config.final_eval_episodes and not summary["interrupted"]
             and (not config.max_steps or agent.step_count >= config.max_steps)):
-        summary["final_eval"] = final_evaluation(agent, config, eval_env or evaluation_env(
-            config, run_dir, False), summary, stop)
+        test_env = eval_env or evaluation_env(config, run_dir, False)
+        summary["final_eval"] = final_evaluation(agent, config, test_env, summary, stop)
+        test_env[0].close()
     if args.json:
         print(json.dumps(summary))
     return 0
@@ -304,7 +305,9 @@ def final_evaluation(agent, config, eval_env, summary, stop):
     source = "the final weights"
     best = summary.get("best_path")
     if config.final_eval_best and best and Path(best).exists():
+        import checkpoint
         import keras
+        checkpoint.inspect(best)  # complete and undamaged, or a one-line error
         agent.networks.set_weights(
             keras.models.load_model(best, compile=False, safe_mode=True).get_weights())
         source = f"the best weights ({Path(best).name})"

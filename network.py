@@ -157,14 +157,16 @@ class DeepQNetwork:
         """The operator over the next state's Q-values: max (with Double DQN: the online net's
         argmax, valued by the target net) or mellowmax, log(mean(exp(w q))) / w (Asadi and
         Littman 2017). target_network=False takes them from the online net (DeepMellow)."""
-        evaluator = self.target_model if self.config.target_network else self.model
-        next_q = evaluator(next_states, training=False)
+        online = self.model(next_states, training=False) if (
+            self.config.double_dqn or not self.config.target_network) else None
+        next_q = self.target_model(next_states, training=False) if self.config.target_network \
+            else online
         if self.config.operator == "mellowmax":
             omega = self.config.mellowmax_omega
             count = tf.math.log(tf.cast(tf.shape(next_q)[1], next_q.dtype))
             return (tf.reduce_logsumexp(omega * next_q, axis=1) - count) / omega
         if self.config.double_dqn:
-            best = tf.argmax(self.model(next_states, training=False), axis=1, output_type=tf.int32)
+            best = tf.argmax(online, axis=1, output_type=tf.int32)
             return tf.gather(next_q, best, batch_dims=1)
         return tf.reduce_max(next_q, axis=1)
 

@@ -189,7 +189,7 @@ class MultiLaneMemory:
 
     @property
     def frame_dtype(self):
-        return self.lanes[0].frames.dtype
+        return self.lanes[0].frame_dtype
 
     @property
     def episode_open(self):

@@ -151,23 +151,24 @@ def _evaluate_and_keep_best(agent, eval_env, config, run, stop, seed):
     print(f"Evaluation at step {agent.step_count:,}: {result['mean']:.1f} ± {result['std']:.1f} "
           f"over {result['episodes']} episodes (max {result['max']:g})", flush=True)
     _scalars(run, config, agent.step_count, {"eval/mean": result["mean"]})
-    if config.best_by == "eval" and result["mean"] > run.best_mean:
-        run.best_mean = result["mean"]
-        path = save_checkpoint(agent, run, config, run.dir / f"{result['mean']:.1f}_best.h5", False)
-        run.best_path = str(path) if path else run.best_path
+    if config.best_by == "eval":
+        _keep_if_best(agent, run, config, result["mean"], f"{result['mean']:.1f}_best.h5")
     return result
+
+
+def _keep_if_best(agent, run, config, value, name):
+    """Save the network as run folder/`name` (no replay) when `value` beats the best so far."""
+    if value > run.best_mean:
+        run.best_mean = value
+        path = save_checkpoint(agent, run, config, run.dir / name, False)
+        run.best_path = str(path) if path else run.best_path
 
 
 def _keep_best_average(agent, run, config):
     """best_by=avg100 (report 003): best.h5 is the network with the best 100-episode training
     average so far, counted once 100 episodes are in."""
-    if config.best_by != "avg100" or len(run.scores) < 100:
-        return
-    average = float(np.mean(run.scores[-100:]))
-    if average > run.best_mean:
-        run.best_mean = average
-        path = save_checkpoint(agent, run, config, run.dir / "best.h5", False)
-        run.best_path = str(path) if path else run.best_path
+    if config.best_by == "avg100" and len(run.scores) >= 100:
+        _keep_if_best(agent, run, config, float(np.mean(run.scores[-100:])), "best.h5")
 
 
 def _plot(run, config):

@@ -171,3 +171,26 @@ def test_target_syncs_count_episodes_or_env_steps():
     assert not synced()
     agent.update_epsilon()
     assert synced()
+
+
+def test_torch_initializer_draws_kernels_and_biases_within_one_over_sqrt_fan_in():
+    config = preset("cartpole").replace(hidden_units=(64,), initializer="torch")
+    net = DeepQNetwork(3, input_dimension=(4,), config=config, input_dtype="float32")
+    kernel, bias, head, head_bias = net.model.get_weights()
+    assert np.abs(kernel).max() <= 0.5 and np.abs(kernel).max() > 0.4  # 1/sqrt(4)
+    assert np.abs(bias).max() <= 0.5 and np.count_nonzero(bias) == 64  # not zeros
+    assert np.abs(head).max() <= 1 / 8 and np.abs(head_bias).max() <= 1 / 8  # 1/sqrt(64)
+
+
+def test_gradient_steps_minus_one_trains_as_many_steps_as_train_every():
+    config = preset("cartpole").replace(hidden_units=(4,), train_every=4, gradient_steps=-1,
+                                        learn_start=8)
+    agent = Agent(2, input_dimension=(4,), memory_size=64, batch_size=8, config=config,
+                  frame_dtype=np.float32, seed=0)
+    due = []
+    for step in range(16):
+        state = np.full(4, step, np.float32)
+        agent.store_transition(state, 0, 1.0, state + 1, False)
+        agent.update_epsilon()
+        due.append(agent.gradient_steps_due())
+    assert due == [0] * 7 + [4] + [0] * 3 + [4] + [0] * 3 + [4]

@@ -55,3 +55,15 @@ def test_mellowmax_and_double_dqn_are_refused_together(tmp_path):
     refused = run_main("--config", "mountain_car", "--steps", "10", "--run-dir", tmp_path,
                        "--set", "operator=mellowmax")
     assert refused.returncode == 2 and "double_dqn" in refused.stderr
+
+
+def test_max_steps_ends_the_run_with_a_final_test_on_the_best_weights(tmp_path):
+    trained = run_main("--config", "cartpole_zoo", "--seed", "0", "--run-dir", tmp_path,
+                       "--set", "max_steps=600", "learn_start=256", "eval_every=300",
+                       "eval_episodes=2", "final_eval_episodes=3", "--json")
+    assert trained.returncode == 0, trained.stderr[-2000:]
+    summary = json.loads(trained.stdout.strip().splitlines()[-1])
+    assert summary["steps"] == 600  # no --steps: the preset's budget stopped it
+    assert summary["final_eval"]["episodes"] == 3 and "solved" in summary["final_eval"]
+    assert "Final evaluation with the best weights" in trained.stdout
+    assert "threshold 475" in trained.stdout

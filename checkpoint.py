@@ -69,8 +69,10 @@ def _read_arrays(group, name):
     return [sub[key][()] for key in sorted(sub)]
 
 
-def save(path, agent, state, with_replay=False):
-    """Write `agent` (and `state`: run counters such as episode, best_mean) to `path`."""
+def save(path, agent, state, with_replay=False, episode=None):
+    """Write `agent` (and `state`: run counters such as episode, best_mean) to `path`;
+    `episode`, (plain values, arrays), is the game in progress, so a resumed run goes on
+    with it."""
     path = Path(path)
     save_id = f"{agent.step_count}-{os.getpid()}-{np.random.default_rng().integers(1 << 62)}"
     if with_replay:
@@ -97,6 +99,12 @@ def save(path, agent, state, with_replay=False):
         group.attrs["test_rng"] = json.dumps(agent.test_rng.bit_generator.state)
         _write_arrays(group, "target_weights", networks.target_model.get_weights())
         _write_arrays(group, "optimizer", [v.numpy() for v in networks.optimizer.variables])
+        if episode is not None:
+            values, arrays = episode
+            sub = group.create_group("episode")
+            sub.attrs["values"] = json.dumps(values)
+            for name, array in arrays.items():
+                sub.create_dataset(name, data=np.asarray(array))
         group.attrs["crc32"] = _checksum(handle)
         group.attrs["complete"] = True
     _fsync_rename(tmp, path)
@@ -170,6 +178,16 @@ def check_fits(path, meta, input_dimension, total_action, env_id):
                         f"{here[1]} actions; use a checkpoint made for {env_id}")
 
 
+def read_episode(path):
+    """The game in progress saved with a checkpoint, (plain values, arrays), or None."""
+    with h5py.File(path, "r") as handle:
+        group = handle[GROUP]
+        if "episode" not in group:
+            return None
+        sub = group["episode"]
+        return json.loads(sub.attrs["values"]), {name: sub[name][()] for name in sub}
+
+
 def restore(path, agent, meta, with_replay=True):
     """Load weights, target, optimizer, counters, RNG and (if saved and matching) the replay.
     Returns a note about the replay for the log."""
@@ -209,3 +227,33 @@ def restore(path, agent, meta, with_replay=True):
         except ValueError as error:
             return f"{replay.name} not used ({error}): replay memory starts empty"
     return f"replay memory restored: {len(agent.memory):,} transitions"
+
+
+def differences(path_a, path_b):
+    """Names of what differs between two checkpoints: every weight, target and optimizer
+    array, the game in progress, the counters, epsilon, the RNG states and the replay memory.
+    Empty when a resumed run equals an uninterrupted one (`bench/bench_resume.py`)."""
+    def contents(path):
+        items = {}
+        with h5py.File(path, "r") as handle:
+            for root in ("model_weights", GROUP):
+                handle[root].visit(lambda name, root=root: items.update(
+                    {f"{root}/{name}": handle[f"{root}/{name}"][()]}
+                    if isinstance(handle[f"{root}/{name}"], h5py.Dataset) else {}))
+            group = handle[GROUP]
+            meta = json.loads(group.attrs["meta"])
+            for key in ("step_count", "training_count", "epsilon", "episode", "best_mean"):
+                items[f"meta/{key}"] = meta.get(key)
+            for key in ("rng", "test_rng"):
+                items[key] = group.attrs[key]
+            if "episode" in group:
+                items["episode"] = group["episode"].attrs["values"]
+        replay = replay_path(path)
+        if replay.exists():
+            with np.load(replay, allow_pickle=False) as arrays:
+                items.update({f"replay/{k}": arrays[k] for k in arrays.files if k != "save_id"})
+        return items
+
+    a, b = contents(path_a), contents(path_b)
+    return sorted(name for name in a.keys() | b.keys()
+                  if name not in a or name not in b or not np.array_equal(a[name], b[name]))

@@ -73,6 +73,12 @@ class Watchdog(gym.Wrapper):
             info = {**info, "watchdog": True}
         return observation, reward, terminated, truncated, info
 
+    def get_state(self):
+        return {"unchanged": self.unchanged}, {"last": np.asarray(self.last)}
+
+    def set_state(self, values, arrays):
+        self.unchanged, self.last = int(values["unchanged"]), arrays["last"]
+
 
 class ActionRepeat(gym.Wrapper):
     """One agent step = `repeat` env frames with the same action; the rewards are summed."""
@@ -123,6 +129,83 @@ class EarlyStop(gym.Wrapper):
             info = {**info, "early_stop": True}
             terminated, truncated = (True, False) if self.terminal else (False, True)
         return observation, reward, terminated, truncated, info
+
+    def get_state(self):
+        return {"negative": self.negative, "steps": self.steps}, {}
+
+    def set_state(self, values, arrays):
+        self.negative, self.steps = int(values["negative"]), int(values["steps"])
+
+
+def _layers(env):
+    layers = [env]
+    while isinstance(layers[-1], gym.Wrapper):
+        layers.append(layers[-1].env)
+    return layers
+
+
+def _base_kind(base):
+    module = type(base).__module__
+    if module.startswith("ale_py"):
+        return "ale"
+    if module.startswith("gymnasium.envs.classic_control") and hasattr(base, "state"):
+        return "classic"
+    return None
+
+
+def snapshot(env):
+    """The env's state between two steps, wrappers included, as (plain values, arrays), or
+    None where it cannot be captured (a Box2D world): a resumed run then starts a new episode.
+    ALE saves its emulator with its RNG; classic control its `state` vector; both their
+    `np_random`; Gymnasium's TimeLimit its step count; our wrappers their counters."""
+    layers = _layers(env)
+    base = layers[-1]
+    kind = _base_kind(base)
+    if kind is None:
+        return None
+    values = {"layers": [type(layer).__name__ for layer in layers], "kind": kind,
+              "np_random": base.np_random.bit_generator.state}
+    arrays = {}
+    for depth, layer in enumerate(layers[:-1]):
+        if isinstance(layer, gym.wrappers.TimeLimit):
+            values[f"{depth}.elapsed"] = layer._elapsed_steps
+        if hasattr(layer, "get_state"):
+            own_values, own_arrays = layer.get_state()
+            values.update({f"{depth}.{k}": v for k, v in own_values.items()})
+            arrays.update({f"{depth}.{k}": v for k, v in own_arrays.items()})
+    if kind == "ale":
+        state = base.ale.cloneState(include_rng=True).serialize()
+        arrays["ale"] = np.frombuffer(state, dtype=np.uint8)
+    else:
+        arrays["state"] = np.asarray(base.state)
+        values["steps_beyond_terminated"] = getattr(base, "steps_beyond_terminated", None)
+    return values, arrays
+
+
+def restore_snapshot(env, values, arrays):
+    """Put `snapshot`'s state back into an env built by the same settings (reset once);
+    False, changing nothing, when the env's layers differ from the snapshot's."""
+    layers = _layers(env)
+    base = layers[-1]
+    if [type(layer).__name__ for layer in layers] != values["layers"] or \
+            _base_kind(base) != values["kind"]:
+        return False
+    for depth, layer in enumerate(layers[:-1]):
+        if isinstance(layer, gym.wrappers.TimeLimit):
+            layer._elapsed_steps = int(values[f"{depth}.elapsed"])
+        if hasattr(layer, "set_state"):
+            prefix = f"{depth}."
+            layer.set_state({k[len(prefix):]: v for k, v in values.items() if k.startswith(prefix)},
+                            {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)})
+    base.np_random.bit_generator.state = values["np_random"]
+    if values["kind"] == "ale":
+        import ale_py
+        base.ale.restoreState(ale_py.ALEState(arrays["ale"].tobytes()))
+    else:
+        base.state = np.array(arrays["state"])
+        if "steps_beyond_terminated" in values and hasattr(base, "steps_beyond_terminated"):
+            base.steps_beyond_terminated = values["steps_beyond_terminated"]
+    return True
 
 
 def make_env(config, render_mode=None, for_eval=False):

@@ -100,6 +100,14 @@ class Lanes:
         return LaneStep(observation, float(reward), terminated, truncated, info, final,
                         reset_info)
 
+    def snapshot(self):
+        """The single env's state between steps (`environment.snapshot`); None for parallel
+        envs, whose states live in their worker processes."""
+        return None if self.parallel else environment.snapshot(self.env)
+
+    def restore(self, values, arrays):
+        return not self.parallel and environment.restore_snapshot(self.env, values, arrays)
+
     def close(self):
         (self.env or self.vector).close()
 

@@ -279,10 +279,14 @@ def run(args):
     print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
           f"{config.num_envs} env{'s' if config.num_envs > 1 else ''})", flush=True)
     run_state = meta if meta is not None else {}
+    resume = None
+    if meta is not None:
+        import checkpoint
+        resume = checkpoint.read_episode(args.load)
     try:
         summary = training.train(agent, lanes, config, training.Run(run_dir, run_state),
                                  steps=args.steps, episodes=args.episodes, eval_env=eval_env,
-                                 stop=stop, seed=config.seed + agent.step_count)
+                                 stop=stop, seed=config.seed + agent.step_count, resume=resume)
     finally:
         lanes.close()
     print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "

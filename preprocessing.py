@@ -47,6 +47,11 @@ class FramePipeline:
         self.state = frame if self.history == 1 else np.stack([frame] * self.history)
         return self.state, frame
 
+    def resume(self, state):
+        """Go on from a saved state (a checkpoint's game in progress)."""
+        self.state = np.array(state, dtype=self.frame_dtype)
+        return self.state
+
     def step(self, observation):
         frame = self.frame_fn(observation)
         self.state = frame if self.history == 1 else shift(self.state, frame)

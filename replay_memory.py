@@ -151,7 +151,7 @@ class ReplayMemory:
                 "meta": meta}
 
     def load_state_dict(self, arrays):
-        capacity, history, cursor, count, _ = (int(v) for v in arrays["meta"])
+        capacity, history, cursor, count, episode_open = (int(v) for v in arrays["meta"])
         if capacity != self.capacity or history != self.history:
             raise ValueError(f"saved replay has capacity {capacity} and history {history}, "
                              f"this run {self.capacity} and {self.history}")
@@ -162,8 +162,11 @@ class ReplayMemory:
             getattr(self, name)[...] = arrays[name]
         self.cursor, self.count = cursor, count
         self.transitions = int(self.valid.sum())
-        # A resumed run starts a fresh episode; the interrupted one's newest frame, which has no
-        # action yet, is already unsampleable.
+        self.episode_open = bool(episode_open)
+
+    def abandon_episode(self):
+        """The open episode will not go on (a resumed run that starts a new one): its newest
+        frame, which has no action yet, is already unsampleable."""
         self.episode_open = False
 
 

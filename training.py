@@ -50,6 +50,8 @@ class Run:
         self.best_mean = float(state.get("best_mean", -math.inf))
         self.best_path = state.get("best_path")  # the best evaluation's checkpoint
         self.wall_offset = float(state.get("wall_time", 0.0))
+        # an evaluation a stop cut short: the resumed run plays it first
+        self.eval_pending = bool(state.get("eval_pending", False))
         self.started = time.time()
         self.scores = []
         self.writer = None
@@ -63,7 +65,8 @@ class Run:
 
     def state(self):
         return {"episode": self.episode, "best_mean": self.best_mean,
-                "best_path": self.best_path, "wall_time": self.wall_time()}
+                "best_path": self.best_path, "wall_time": self.wall_time(),
+                "eval_pending": self.eval_pending}
 
     def open_log(self, step_count):
         """Continue log.csv: rows after the checkpoint's step (an interrupted tail) are dropped."""
@@ -133,20 +136,30 @@ def evaluate(agent, env, pipeline, config, episodes=0, frames=0, stop=None, seed
             "min": float(values.min()), "episodes": len(scores), "scores": scores}
 
 
-def save_checkpoint(agent, run, config, path=None, with_replay=None):
+def save_checkpoint(agent, run, config, path=None, with_replay=None, episode=None):
     with_replay = config.save_replay if with_replay is None else with_replay
     try:
-        return checkpoint.save(path or run.checkpoint_path, agent, run.state(), with_replay)
+        return checkpoint.save(path or run.checkpoint_path, agent, run.state(), with_replay,
+                               episode)
     except OSError as error:
         print(f"checkpoint not written ({error}); the previous one is intact", file=sys.stderr)
         return None
 
 
-def _evaluate_and_keep_best(agent, eval_env, config, run, stop, seed):
+def _evaluate_and_keep_best(agent, eval_env, config, run, stop):
+    """The evaluation due at this step, seeded by the step. One cut short by a stop leaves the
+    test RNG as it was and is marked pending, so a resumed run plays it whole."""
     env, pipeline = eval_env
+    rng_state = agent.test_rng.bit_generator.state
+    run.eval_pending = False
+    print(f"Evaluating at step {agent.step_count:,}", flush=True)
     result = evaluate(agent, env, pipeline, config, config.eval_episodes, config.eval_frames,
-                      stop, seed)
-    if stop.requested or not result["episodes"]:
+                      stop, config.seed + agent.step_count)
+    if stop.requested:
+        agent.test_rng.bit_generator.state = rng_state
+        run.eval_pending = True
+        return result
+    if not result["episodes"]:
         return result
     print(f"Evaluation at step {agent.step_count:,}: {result['mean']:.1f} ± {result['std']:.1f} "
           f"over {result['episodes']} episodes (max {result['max']:g})", flush=True)
@@ -194,6 +207,32 @@ class Episode:
         self.state, self.lives = state, lives
         self.score, self.steps, self.losses = 0.0, 0, []
 
+    def snapshot(self, lanes):
+        """This game (lane 0's) with its env and frame stack as (plain values, arrays) for a
+        checkpoint, or None where the env's state cannot be captured."""
+        env_state = lanes.snapshot()
+        if env_state is None:
+            return None
+        env_values, env_arrays = env_state
+        values = {"env": env_values, "score": self.score, "steps": self.steps,
+                  "lives": self.lives}
+        arrays = {"state": np.asarray(self.state), "losses": np.asarray(self.losses, np.float64),
+                  **{f"env.{name}": array for name, array in env_arrays.items()}}
+        return values, arrays
+
+    @classmethod
+    def resumed(cls, lanes, saved):
+        """The game `snapshot` saved, its env put back into lane 0; None if it does not fit."""
+        values, arrays = saved
+        env_arrays = {name[4:]: array for name, array in arrays.items()
+                      if name.startswith("env.")}
+        if not lanes.restore(values["env"], env_arrays):
+            return None
+        episode = cls(lanes.pipeline.resume(arrays["state"]), values["lives"])
+        episode.score, episode.steps = float(values["score"]), int(values["steps"])
+        episode.losses = arrays["losses"].tolist()
+        return episode
+
 
 def learn_reward(config, reward, episode_steps):
     """The reward stored for training: sign-clipped (thesis) and/or the report-003 increment
@@ -223,11 +262,26 @@ def _start_episode(run, lane_index, pipeline, observation, info):
     return Episode(state, (info or {}).get("lives", 0))
 
 
-def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=None, seed=None):
+def _resume_games(agent, lanes, playing, saved):
+    """Go on with the checkpoint's game in progress (`saved`) where it fits; lanes that start a
+    new game instead close their open episode in the replay memory."""
+    resumed = Episode.resumed(lanes, saved) if saved is not None and not lanes.parallel else None
+    if resumed is not None:
+        playing[0] = resumed
+    for i in range(len(playing)):
+        if i > 0 or resumed is None:
+            agent.memory.lane(i).abandon_episode()
+    return resumed is not None
+
+
+def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=None, seed=None,
+          resume=None):
     """Train until `steps` more env steps or `episodes` more episodes (or max_episodes).
     `lanes` steps one env or several in parallel; every env step is one transition, counted
     by the epsilon schedule, the learning rule and the checkpoint and evaluation schedules.
     The gradient steps owed for one step of the envs run while the envs compute the next.
+    `resume` is a checkpoint's game in progress (`Episode.snapshot`): a single env goes on with
+    it, so a stopped and resumed run equals an uninterrupted one.
     Returns a summary dict. Checkpoints on schedule, at the end and when stopped."""
     stop = stop or StopFlag()
     run.open_log(agent.step_count)
@@ -248,7 +302,16 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
     observations, infos = lanes.reset(seed=seed)
     playing = [_start_episode(run, i, pipeline, observation, info) for i, (pipeline, observation,
                info) in enumerate(zip(lanes.pipelines, observations, infos))]
+    if _resume_games(agent, lanes, playing, resume):
+        print(f"resumed the game in progress at its step {playing[0].steps}", flush=True)
     owed = 0  # gradient steps due, run while parallel envs step (a single env: at once)
+    every = config.checkpoint_every
+    next_checkpoint = (agent.step_count // every + 1) * every
+
+    def checkpoint_now():
+        learn_owed()  # a checkpoint never leaves gradient steps unaccounted
+        episode = None if lanes.parallel else playing[0].snapshot(lanes)
+        return save_checkpoint(agent, run, config, episode=episode)
 
     def learn_owed():
         nonlocal owed
@@ -257,6 +320,8 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
         for episode in playing:
             episode.losses.extend(losses)
 
+    if run.eval_pending and eval_env and config.eval_every:
+        last_eval = _evaluate_and_keep_best(agent, eval_env, config, run, stop)
     while budget_left() and not stop.requested:
         actions = agent.choose_actions([episode.state for episode in playing])
         lanes.step_async(actions)
@@ -280,10 +345,7 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
             episode.state = next_state
             done["steps"] += 1
             if config.eval_every and eval_env and agent.step_count % config.eval_every == 0:
-                last_eval = _evaluate_and_keep_best(agent, eval_env, config, run, stop, seed)
-            if agent.step_count % config.checkpoint_every == 0:
-                learn_owed()  # a checkpoint never leaves gradient steps unaccounted
-                save_checkpoint(agent, run, config)
+                last_eval = _evaluate_and_keep_best(agent, eval_env, config, run, stop)
             if step.ended:
                 run.episode += 1
                 agent.episode_ended(run.episode)
@@ -297,13 +359,16 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
                 if config.plot_every and run.episode % config.plot_every == 0:
                     _plot(run, config)
                 playing[i] = _start_episode(run, i, pipeline, step.observation, step.reset_info)
+        if agent.step_count >= next_checkpoint:  # between steps: every game can go on
+            checkpoint_now()
+            next_checkpoint = (agent.step_count // every + 1) * every
         if progbar and steps:
             progbar.update(min(done["steps"], steps))
         if time.time() - tick > 30:
             tick, tick_steps = time.time(), 0
-    # a budget or a stop mid-episode: the partial games are not logged
-    learn_owed()
-    path = save_checkpoint(agent, run, config)
+    # a budget or a stop mid-episode: the partial games are not logged (a resumed run goes on
+    # with lane 0's where its env's state could be saved)
+    path = checkpoint_now()
     if run.scores:
         _plot(run, config)
     run.close()

@@ -8,6 +8,8 @@ import subprocess
 import sys
 import time
 
+import checkpoint
+import plotting
 from tests.conftest import ROOT, run_main
 
 TRAIN = ["--config", "cartpole", "--seed", "0", "--steps", "100000", "--set", "tensorboard=0",
@@ -53,10 +55,10 @@ def test_ctrl_c_during_an_evaluation_checkpoints_and_exits_0(tmp_path):
          "--run-dir", str(tmp_path), "--set", "tensorboard=0", "eval_every=600",
          "eval_episodes=0", "eval_frames=1000000000", "learn_start=100000"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    for line in process.stdout:  # epsilon falls by 0.95e-4 a step: 0.948 is step ~550
-        if line.startswith("Eps: ") and float(line.split("epsilon")[1].split()[0]) <= 0.948:
+    for line in process.stdout:
+        if line.startswith("Evaluating at step"):
             break
-    time.sleep(3)  # now inside the evaluation
+    time.sleep(1)  # inside the evaluation
     started = time.time()
     process.send_signal(signal.SIGINT)
     out, err = process.communicate(timeout=60)
@@ -64,6 +66,42 @@ def test_ctrl_c_during_an_evaluation_checkpoints_and_exits_0(tmp_path):
     assert time.time() - started < 15
     assert "SIGINT: saving a checkpoint" in out and "Evaluation at step" not in out
     assert (tmp_path / "checkpoint.h5").exists()
+
+
+# 3,000 steps with an evaluation at step 1,000 that plays 20,000 frames (a few seconds)
+RESUMABLE = ["--set", "tensorboard=0", "deterministic=1", "plot_every=0", "learn_start=200",
+             "max_steps=3000", "final_eval_episodes=0", "eval_every=1000", "eval_episodes=0",
+             "eval_frames=20000"]
+
+
+def log_without_times(run_dir):
+    return [{k: v for k, v in row.items() if k != "wall_time"}
+            for row in plotting.read_log(run_dir / "log.csv")]
+
+
+def test_stopped_inside_an_evaluation_and_resumed_equals_uninterrupted(tmp_path):
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    uninterrupted = run_main("--config", "cartpole", "--seed", "0", "--run-dir", whole, *RESUMABLE)
+    assert uninterrupted.returncode == 0, uninterrupted.stderr[-2000:]
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
+         "--run-dir", str(parts), *RESUMABLE], stdout=subprocess.PIPE, text=True)
+    for line in process.stdout:
+        if line.startswith("Evaluating at step"):
+            break
+    process.send_signal(signal.SIGINT)
+    process.communicate(timeout=60)
+    assert process.returncode == 0
+    meta, _ = checkpoint.inspect(parts / "checkpoint.h5")
+    assert meta["eval_pending"] and meta["step_count"] < 3000  # stopped inside the evaluation
+    assert "meta/step_count" in checkpoint.differences(whole / "checkpoint.h5",
+                                                       parts / "checkpoint.h5")
+    resumed = run_main("--load", parts / "checkpoint.h5", "--set", "deterministic=1")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "resumed the game in progress" in resumed.stdout
+    assert checkpoint.differences(whole / "checkpoint.h5", parts / "checkpoint.h5") == []
+    assert log_without_times(whole) == log_without_times(parts)
+    assert any(name.endswith("_best.h5") for name in map(str, parts.iterdir()))
 
 
 def test_a_non_finite_loss_stops_with_exit_1_and_keeps_the_checkpoint(tmp_path):

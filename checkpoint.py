@@ -164,7 +164,7 @@ def inspect(path):
             _refuse(path, "checksum mismatch: the file is damaged; use an earlier checkpoint")
         if meta.get("format") != FORMAT:
             _refuse(path, f"checkpoint format {meta.get('format')} (tool version "
-                          f"{meta.get('version')}); this tool reads format {FORMAT}")
+                          f"{meta.get('version')}); this tool (version {VERSION}) reads format {FORMAT}")
         _check_layers(path, model_config)
     return meta, settings
 

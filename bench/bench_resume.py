@@ -31,24 +31,29 @@ def main_py(*args):
 
 def stopped_run(run_dir, args, rng, stops):
     """The run, SIGINTed up to `stops` times at random moments and resumed each time until its
-    budget is spent; returns how many stops landed."""
-    landed = 0
+    budget is spent; returns how many stops landed, and how many of them inside an evaluation."""
+    landed = in_eval = 0
     while True:
         start = ["--load", run_dir / "checkpoint.h5", "--set", "deterministic=1"] if landed \
             else ["--seed", "0", "--run-dir", run_dir, *args]
         process = subprocess.Popen(main_py(*start), stdout=subprocess.PIPE, text=True)
+        seen = ""
         if landed < stops:
             for line in process.stdout:  # past TensorFlow's start-up
+                seen += line
                 if line.startswith(("Eps: ", "Evaluating", "resumed the game")):
                     break
             time.sleep(rng.uniform(0.0, 2.5))
             process.send_signal(signal.SIGINT)
         out, _ = process.communicate(timeout=600)
+        out = seen + out
         if process.returncode != 0:
             raise SystemExit(f"{run_dir.name}: exit {process.returncode}")
         if "SIGINT" not in out:
-            return landed
+            return landed, in_eval
         landed += 1
+        before = out[:out.index("SIGINT")]
+        in_eval += before.rfind("Evaluating at") > before.rfind("Evaluation at")
 
 
 def main():
@@ -63,10 +68,11 @@ def main():
             whole = Path(folder) / f"{name}-whole"
             subprocess.run(main_py("--seed", "0", "--run-dir", whole, *run_args), check=True,
                            capture_output=True)
-            equal, landed = 0, 0
+            equal, landed, in_eval = 0, 0, 0
             for trial in range(args.trials):
                 parts = Path(folder) / f"{name}-{trial}"
-                landed += stopped_run(parts, run_args, rng, args.stops)
+                stops, inside = stopped_run(parts, run_args, rng, args.stops)
+                landed, in_eval = landed + stops, in_eval + inside
                 differs = checkpoint.differences(whole / "checkpoint.h5", parts / "checkpoint.h5")
                 if log_without_times(whole) != log_without_times(parts):
                     differs.append("log.csv")
@@ -75,7 +81,8 @@ def main():
                     print(f"{name} trial {trial}: differs in {', '.join(differs[:8])}", flush=True)
             results.append(equal == args.trials)
             print(f"{name}: {equal}/{args.trials} stopped-and-resumed runs identical to the "
-                  f"uninterrupted one ({landed} SIGINTs landed)", flush=True)
+                  f"uninterrupted one ({landed} SIGINTs landed, {in_eval} inside an evaluation)",
+                  flush=True)
     print(f"resume equals uninterrupted: {'yes' if all(results) else 'NO'} "
           f"({time.time() - started:.0f} s)")
 

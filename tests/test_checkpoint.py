@@ -8,6 +8,7 @@ import pytest
 
 import checkpoint
 from agent import Agent
+from config import VERSION
 from errors import UserError
 
 
@@ -128,3 +129,15 @@ def test_shape_guard_names_both_sides(tiny_config):
     meta = {"input_dimension": [4], "total_action": 2, "env_id": "CartPole-v1"}
     with pytest.raises(UserError, match=r"\(4,\).*2 actions.*\(4, 84, 84\).*9 actions"):
         checkpoint.check_fits("c.h5", meta, (4, 84, 84), 9, "ALE/MsPacman-v5")
+
+
+def test_a_checkpoint_of_another_format_is_refused_naming_both_versions(tmp_path, tiny_config):
+    path = checkpoint.save(tmp_path / "checkpoint.h5", trained_agent(tiny_config), {})
+    meta, _ = checkpoint.inspect(path)
+    assert meta["version"] and meta["env_id"] == tiny_config.env_id
+    with h5py.File(path, "a") as handle:
+        handle[checkpoint.GROUP].attrs["meta"] = json.dumps({**meta, "format": 99,
+                                                             "version": "9.0"})
+    expected = rf"format 99 \(tool version 9\.0\).*\(version {VERSION}\) reads format 1"
+    with pytest.raises(UserError, match=expected):
+        checkpoint.inspect(path)

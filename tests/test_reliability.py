@@ -68,6 +68,24 @@ def test_ctrl_c_during_an_evaluation_checkpoints_and_exits_0(tmp_path):
     assert (tmp_path / "checkpoint.h5").exists()
 
 
+def test_sigterm_during_a_plot_checkpoints_and_exits_0(tmp_path):
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
+         "--run-dir", str(tmp_path), "--set", "tensorboard=0", "plot_every=20"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in process.stdout:  # episode 20 is logged, then its plots are drawn
+        if line.startswith("Eps: 20 "):
+            break
+    started = time.time()
+    process.send_signal(signal.SIGTERM)
+    out, err = process.communicate(timeout=60)
+    assert process.returncode == 0, err[-2000:]
+    assert time.time() - started < 15
+    assert "SIGTERM: saving a checkpoint" in out
+    assert (tmp_path / "checkpoint.h5").exists() and (tmp_path / "train_plot.png").exists()
+    assert checkpoint.inspect(tmp_path / "checkpoint.h5")[0]["episode"] >= 20
+
+
 # 3,000 steps with an evaluation at step 1,000 that plays 20,000 frames (a few seconds)
 RESUMABLE = ["--set", "tensorboard=0", "deterministic=1", "plot_every=0", "learn_start=200",
              "max_steps=3000", "final_eval_episodes=0", "eval_every=1000", "eval_episodes=0",

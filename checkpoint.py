@@ -3,10 +3,13 @@
 `keras.models.load_model(path, compile=False)` on the file gives the online network alone.
 The group `dqn_agent` in the same file holds the rest: settings, counters, epsilon, target
 weights, optimizer variables, the NumPy RNG state and a CRC32 over every array. The replay
-memory goes to a sibling `<name>.replay.npz` (plain arrays, no pickle).
+memory goes to a sibling `<name>.replay.npz` (plain arrays, no pickle), paired with its `.h5`
+by a save id.
 
 Every write goes to a temporary file that is fsynced and then renamed over the old one, so a
-crash at any moment leaves the previous checkpoint whole. `inspect` and the checks in it use h5py
+crash at any moment leaves the previous checkpoint whole. The `.h5`'s rename is the one commit
+point: a new replay waits under `<name>.replay.next.npz` until the `.h5` that names its save id
+is in place, and only then replaces the old replay. `inspect` and the checks in it use h5py
 only (no TensorFlow), so a bad file is refused at once.
 """
 import json
@@ -30,6 +33,23 @@ ALLOWED_MODULES = ("keras", "keras.layers", "keras.initializers", "keras.regular
 def replay_path(path):
     path = Path(path)
     return path.with_name(path.stem + ".replay.npz")
+
+
+def _next_replay_path(path):
+    return replay_path(path).with_suffix(".next.npz")
+
+
+def _replay_of(path, save_id):
+    """The replay file saved with the checkpoint whose save id is `save_id`, or None."""
+    for candidate in (replay_path(path), _next_replay_path(path)):
+        if candidate.exists():
+            try:
+                with np.load(candidate, allow_pickle=False) as arrays:
+                    if str(arrays["save_id"]) == save_id:
+                        return candidate
+            except (OSError, ValueError, KeyError):  # a cut-off or foreign file is not it
+                continue
+    return None
 
 
 def _fsync_rename(tmp, path):
@@ -75,12 +95,25 @@ def save(path, agent, state, with_replay=False, episode=None):
     with it."""
     path = Path(path)
     save_id = f"{agent.step_count}-{os.getpid()}-{np.random.default_rng().integers(1 << 62)}"
-    if with_replay:
-        tmp_replay = replay_path(path).with_suffix(".partial")
-        with open(tmp_replay, "wb") as handle:
-            np.savez(handle, save_id=np.array(save_id), **agent.memory.state_dict())
-        _fsync_rename(tmp_replay, replay_path(path))
     tmp = path.with_name(path.stem + ".partial.h5")
+    tmp_replay = replay_path(path).with_suffix(".partial")
+    try:
+        if with_replay:
+            with open(tmp_replay, "wb") as handle:
+                np.savez(handle, save_id=np.array(save_id), **agent.memory.state_dict())
+            _fsync_rename(tmp_replay, _next_replay_path(path))
+        _write_h5(tmp, agent, state, with_replay, episode, save_id)
+        _fsync_rename(tmp, path)  # the commit point
+    except BaseException:
+        for partial in (tmp, tmp_replay):
+            partial.unlink(missing_ok=True)
+        raise
+    if with_replay:
+        _fsync_rename(_next_replay_path(path), replay_path(path))
+    return path
+
+
+def _write_h5(tmp, agent, state, with_replay, episode, save_id):
     logging.getLogger("absl").setLevel(logging.ERROR)  # Keras calls .h5 "legacy"; it is our format
     agent.networks.model.save(tmp)
     networks = agent.networks
@@ -107,8 +140,6 @@ def save(path, agent, state, with_replay=False, episode=None):
                 sub.create_dataset(name, data=np.asarray(array))
         group.attrs["crc32"] = _checksum(handle)
         group.attrs["complete"] = True
-    _fsync_rename(tmp, path)
-    return path
 
 
 def _refuse(path, why):
@@ -216,12 +247,13 @@ def restore(path, agent, meta, with_replay=True):
     agent.epsilon = agent.epsilon_at(agent.step_count)
     if not with_replay:
         return None
-    replay = replay_path(path)
-    if not meta.get("replay_saved") or not replay.exists():
+    if not meta.get("replay_saved"):
         return "replay memory not saved with this checkpoint: it starts empty"
+    replay = _replay_of(path, meta["save_id"])
+    if replay is None:
+        return (f"{replay_path(path).name} is missing or belongs to another save: replay memory "
+                f"starts empty")
     with np.load(replay, allow_pickle=False) as arrays:
-        if str(arrays["save_id"]) != meta["save_id"]:
-            return f"{replay.name} belongs to another save: replay memory starts empty"
         try:
             agent.memory.load_state_dict(arrays)
         except ValueError as error:
@@ -248,8 +280,8 @@ def differences(path_a, path_b):
                 items[key] = group.attrs[key]
             if "episode" in group:
                 items["episode"] = group["episode"].attrs["values"]
-        replay = replay_path(path)
-        if replay.exists():
+        replay = _replay_of(path, meta["save_id"])
+        if replay is not None:
             with np.load(replay, allow_pickle=False) as arrays:
                 items.update({f"replay/{k}": arrays[k] for k in arrays.files if k != "save_id"})
         return items

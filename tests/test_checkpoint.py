@@ -69,19 +69,27 @@ def test_plain_keras_loads_the_checkpoint_without_project_code(tmp_path, tiny_co
     assert np.allclose(json.loads(out.stdout.strip().splitlines()[-1]), expected, atol=1e-6)
 
 
-def test_a_crash_mid_save_keeps_the_old_checkpoint(tmp_path, tiny_config, monkeypatch):
+def test_a_crash_mid_save_keeps_the_old_checkpoint_and_its_replay(tmp_path, tiny_config,
+                                                                   monkeypatch, capsys):
+    import training
     agent = trained_agent(tiny_config)
-    path = checkpoint.save(tmp_path / "checkpoint.h5", agent, {"episode": 1})
+    path = checkpoint.save(tmp_path / "checkpoint.h5", agent, {"episode": 1}, with_replay=True)
     before = path.read_bytes()
 
     def crash(*args, **kwargs):
         raise OSError("disk full")
     monkeypatch.setattr(checkpoint, "_checksum", crash)
-    with pytest.raises(OSError):
-        checkpoint.save(path, trained_agent(tiny_config, steps=60), {"episode": 2})
+    later = trained_agent(tiny_config, steps=60)
+    run = training.Run(tmp_path, {"episode": 2})
+    assert training.save_checkpoint(later, run, tiny_config, with_replay=True) is None
+    assert "checkpoint not written (disk full); the previous one is intact" in capsys.readouterr().err
     monkeypatch.undo()
     assert path.read_bytes() == before
-    assert checkpoint.inspect(path)[0]["episode"] == 1
+    assert sorted(p.name for p in tmp_path.iterdir() if "partial" in p.name) == []
+    meta, _ = checkpoint.inspect(path)
+    assert meta["episode"] == 1
+    restored = make_agent(tiny_config)
+    assert "restored: 40 transitions" in checkpoint.restore(path, restored, meta)
 
 
 def test_truncated_and_foreign_files_are_refused(tmp_path, tiny_config):

@@ -18,7 +18,8 @@ TRAIN = ["--config", "cartpole", "--seed", "0", "--steps", "100000", "--set", "t
 
 def kill_trials(run_dir, trials, seed=0):
     """Start (or resume) a run, SIGKILL it after a random delay, check the newest checkpoint
-    loads and holds at least the previous one's steps; returns how many checks were made."""
+    loads and holds at least the previous one's steps, and that a resume finds its replay;
+    returns how many checks were made."""
     rng = random.Random(seed)
     checked, last_step = 0, 0
     for _ in range(trials):
@@ -27,9 +28,13 @@ def kill_trials(run_dir, trials, seed=0):
         args = TRAIN[2:] if resume[0] == "--load" else TRAIN
         process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), *resume, *args],
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        started = ""
         for line in process.stdout:  # past TensorFlow's start-up: the loop is running
+            started += line
             if line.startswith("Eps: "):
                 break
+        if resume[0] == "--load":
+            assert "replay memory restored" in started, started
         time.sleep(rng.uniform(0.0, 3.0))
         process.send_signal(signal.SIGKILL)
         process.wait(timeout=30)

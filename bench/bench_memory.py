@@ -1,11 +1,23 @@
 """Flat memory and speed: the thesis preset trained until its replay memory is full and then
-as long again, sampling the process's RSS every second; steps/s from log.csv. After the memory
-is full RSS should grow by at most 2 % and steps/s drop by at most 5 %.
+many times as long again, sampling the process's RSS, CPU time and the steps logged so far
+five times a second. After the memory is full RSS should grow by at most 2 % and steps/s drop
+by at most 5 %.
 
-    python bench/bench_memory.py --steps 6000
+RSS is compared between the first sample once the memory is full and the last sample taken
+inside the training loop (before the final episode's row: the run's last plot imports
+matplotlib, which is not growth). Steps/s are medians of the per-episode rates in the two
+halves after the memory is full (one slow episode on a busy machine does not move a median),
+per second of wall time and per second of the process's CPU time. A shared machine's speed
+drifts by more than 5 % within minutes, so a probe (a fixed pure-Python loop, timed at every
+sample in this process) measures the machine too, and the rates are also given relative to
+it: a slowdown of the run itself shows there, one of the machine cancels out.
+
+    python bench/bench_memory.py --steps 20000 --repeats 3
 """
 import argparse
 import csv
+import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -23,45 +35,96 @@ def rss_bytes(pid):
     return 0
 
 
-def rate(rows):
-    """env steps per second of wall time across `rows` of log.csv."""
-    steps = int(rows[-1]["steps"]) - int(rows[0]["steps"])
-    return steps / (float(rows[-1]["wall_time"]) - float(rows[0]["wall_time"]))
+def cpu_seconds(pid):
+    with open(f"/proc/{pid}/stat") as handle:
+        fields = handle.read().rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+
+
+def read_rows(path):
+    try:
+        with open(path) as handle:
+            return list(csv.DictReader(handle))
+    except OSError:
+        return []
+
+
+def logged_steps(path):
+    rows = read_rows(path)
+    return int(rows[-1]["steps"]) if rows else 0
+
+
+def probe_seconds():
+    """Time of a fixed single-threaded task: the machine's speed at this moment."""
+    start = time.perf_counter()
+    sum(i * i for i in range(20_000))
+    return time.perf_counter() - start
+
+
+def rates(marks):
+    """env steps per second between consecutive (steps, seconds) marks."""
+    return [(b[0] - a[0]) / max(b[1] - a[1], 1e-9) for a, b in zip(marks, marks[1:])]
+
+
+def halves(values):
+    return (statistics.median(values[:len(values) // 2]),
+            statistics.median(values[len(values) // 2:]))
+
+
+def measure(steps, memory, seed):
+    """One run: (RSS change, wall-time rate change, CPU-time rate change) after the memory is
+    full, as fractions; prints the run's figures."""
+    run_dir = Path(tempfile.mkdtemp())
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / "main.py"), "--steps", str(steps), "--seed", str(seed),
+         "--run-dir", str(run_dir), "--set", f"memory_size={memory}", "eval_every=0",
+         "tensorboard=0", "plot_every=0", "checkpoint_every=1000000000", "save_replay=0"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = run_dir / "log.csv"
+    samples = []  # (rss, cpu seconds, wall seconds, steps logged, probe), when a row appears
+    logged, probes = 0, []
+    while process.poll() is None:
+        try:
+            probes.append(probe_seconds())
+            steps_now = logged_steps(log)
+            if steps_now != logged or not samples:
+                samples.append((rss_bytes(process.pid), cpu_seconds(process.pid), time.time(),
+                                steps_now, statistics.median(probes)))
+                logged, probes = steps_now, []
+        except OSError:
+            break
+        time.sleep(0.2)
+    rows = read_rows(log)
+    full = next(i for i, r in enumerate(rows) if int(r["steps"]) >= memory)
+    after = [s for s in samples if int(rows[full]["steps"]) <= s[3] < int(rows[-1]["steps"])]
+    at_full, at_end = after[0][0], after[-1][0]
+    wall = halves(rates([(s[3], s[2]) for s in after]))
+    cpu = halves(rates([(s[3], s[1]) for s in after]))
+    probe = halves([s[4] for s in after])  # seconds: a slower machine takes longer
+    relative = (wall[0] * probe[0], wall[1] * probe[1])
+    print(f"seed {seed}: {steps:,} steps, {len(rows)} episodes, memory ({memory:,}) full at "
+          f"episode {full + 1}; RSS {at_full / 1e6:,.0f} -> {at_end / 1e6:,.0f} MB "
+          f"({100 * (at_end / at_full - 1):+.1f} %); median episode steps/s, first vs second "
+          f"half: wall {wall[0]:.1f} -> {wall[1]:.1f} ({100 * (wall[1] / wall[0] - 1):+.1f} %), "
+          f"CPU {cpu[0]:.1f} -> {cpu[1]:.1f} ({100 * (cpu[1] / cpu[0] - 1):+.1f} %); machine "
+          f"probe {1e3 * probe[0]:.2f} -> {1e3 * probe[1]:.2f} ms, wall rate relative to it "
+          f"{100 * (relative[1] / relative[0] - 1):+.1f} %", flush=True)
+    return (at_end / at_full - 1, wall[1] / wall[0] - 1, cpu[1] / cpu[0] - 1,
+            relative[1] / relative[0] - 1)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=6000)
+    parser.add_argument("--steps", type=int, default=20000)
     parser.add_argument("--memory", type=int, default=1024, help="replay memory_size (thesis)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs; medians are reported")
     args = parser.parse_args()
-    run_dir = Path(tempfile.mkdtemp())
-    process = subprocess.Popen(
-        [sys.executable, str(ROOT / "main.py"), "--steps", str(args.steps), "--seed", "0",
-         "--run-dir", str(run_dir), "--set", f"memory_size={args.memory}", "eval_every=0",
-         "tensorboard=0", "plot_every=0", "checkpoint_every=1000000000", "save_replay=0"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    samples = []  # (seconds, rss)
-    start = time.time()
-    while process.poll() is None:
-        try:
-            samples.append((time.time() - start, rss_bytes(process.pid)))
-        except OSError:
-            break
-        time.sleep(1.0)
-    rows = list(csv.DictReader(open(run_dir / "log.csv")))
-    full = next(i for i, r in enumerate(rows) if int(r["steps"]) >= args.memory)
-    full_time = float(rows[full]["wall_time"])
-    # RSS: when the memory is full (the first sample after that row's wall time) vs the end
-    offset = samples[-1][0] - float(rows[-1]["wall_time"])  # process start-up before the loop
-    at_full = next(rss for t, rss in samples if t - offset >= full_time)
-    at_end = max(rss for t, rss in samples[-5:])
-    half = full + (len(rows) - full) // 2
-    early, late = rate(rows[full:half + 1]), rate(rows[half:])
-    print(f"thesis preset, memory {args.memory:,}, {args.steps:,} steps, {len(rows)} episodes")
-    print(f"RSS when the memory is full {at_full / 1e6:,.0f} MB, at the end {at_end / 1e6:,.0f} MB: "
-          f"{100 * (at_end / at_full - 1):+.1f} %")
-    print(f"steps/s after full: first half {early:.1f}, second half {late:.1f}: "
-          f"{100 * (late / early - 1):+.1f} %")
+    runs = [measure(args.steps, args.memory, seed) for seed in range(args.repeats)]
+    rss, wall, cpu, relative = (100 * statistics.median(values) for values in zip(*runs))
+    print(f"thesis preset, median of {args.repeats} runs after the replay memory is full: "
+          f"RSS {rss:+.1f} % (target <= +2 %); steps/s {wall:+.1f} % of wall time, "
+          f"{cpu:+.1f} % of CPU time, {relative:+.1f} % relative to the machine probe "
+          f"(target >= -5 %)")
 
 
 if __name__ == "__main__":

@@ -215,7 +215,7 @@ class Episode:
             return None
         env_values, env_arrays = env_state
         values = {"env": env_values, "score": self.score, "steps": self.steps,
-                  "lives": self.lives}
+                  "lives": int(self.lives)}
         arrays = {"state": np.asarray(self.state), "losses": np.asarray(self.losses, np.float64),
                   **{f"env.{name}": array for name, array in env_arrays.items()}}
         return values, arrays
@@ -320,8 +320,10 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
         for episode in playing:
             episode.losses.extend(losses)
 
-    if run.eval_pending and eval_env and config.eval_every:
-        last_eval = _evaluate_and_keep_best(agent, eval_env, config, run, stop)
+    if run.eval_pending:  # the evaluation a stop cut short, unless evaluations are off now
+        run.eval_pending = False
+        if eval_env and config.eval_every:
+            last_eval = _evaluate_and_keep_best(agent, eval_env, config, run, stop)
     while budget_left() and not stop.requested:
         actions = agent.choose_actions([episode.state for episode in playing])
         lanes.step_async(actions)

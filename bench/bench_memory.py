@@ -8,9 +8,8 @@ inside the training loop (before the final episode's row: the run's last plot im
 matplotlib, which is not growth). Steps/s are medians of the per-episode rates in the two
 halves after the memory is full (one slow episode on a busy machine does not move a median),
 per second of wall time and per second of the process's CPU time. A shared machine's speed
-drifts by more than 5 % within minutes, so a probe (a fixed pure-Python loop, timed at every
-sample in this process) measures the machine too, and the rates are also given relative to
-it: a slowdown of the run itself shows there, one of the machine cancels out.
+drifts by more than 5 % within minutes, so the run is repeated and medians are reported;
+`bench/bench_step_cost.py` times the work of a step early and late in one process instead.
 
     python bench/bench_memory.py --steps 20000 --repeats 3
 """
@@ -54,13 +53,6 @@ def logged_steps(path):
     return int(rows[-1]["steps"]) if rows else 0
 
 
-def probe_seconds():
-    """Time of a fixed single-threaded task: the machine's speed at this moment."""
-    start = time.perf_counter()
-    sum(i * i for i in range(20_000))
-    return time.perf_counter() - start
-
-
 def rates(marks):
     """env steps per second between consecutive (steps, seconds) marks."""
     return [(b[0] - a[0]) / max(b[1] - a[1], 1e-9) for a, b in zip(marks, marks[1:])]
@@ -81,16 +73,15 @@ def measure(steps, memory, seed):
          "tensorboard=0", "plot_every=0", "checkpoint_every=1000000000", "save_replay=0"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     log = run_dir / "log.csv"
-    samples = []  # (rss, cpu seconds, wall seconds, steps logged, probe), when a row appears
-    logged, probes = 0, []
+    samples = []  # (rss, cpu seconds, wall seconds, steps logged), when a new row appears
+    logged = 0
     while process.poll() is None:
         try:
-            probes.append(probe_seconds())
             steps_now = logged_steps(log)
             if steps_now != logged or not samples:
                 samples.append((rss_bytes(process.pid), cpu_seconds(process.pid), time.time(),
-                                steps_now, statistics.median(probes)))
-                logged, probes = steps_now, []
+                                steps_now))
+                logged = steps_now
         except OSError:
             break
         time.sleep(0.2)
@@ -100,17 +91,12 @@ def measure(steps, memory, seed):
     at_full, at_end = after[0][0], after[-1][0]
     wall = halves(rates([(s[3], s[2]) for s in after]))
     cpu = halves(rates([(s[3], s[1]) for s in after]))
-    probe = halves([s[4] for s in after])  # seconds: a slower machine takes longer
-    relative = (wall[0] * probe[0], wall[1] * probe[1])
     print(f"seed {seed}: {steps:,} steps, {len(rows)} episodes, memory ({memory:,}) full at "
           f"episode {full + 1}; RSS {at_full / 1e6:,.0f} -> {at_end / 1e6:,.0f} MB "
           f"({100 * (at_end / at_full - 1):+.1f} %); median episode steps/s, first vs second "
           f"half: wall {wall[0]:.1f} -> {wall[1]:.1f} ({100 * (wall[1] / wall[0] - 1):+.1f} %), "
-          f"CPU {cpu[0]:.1f} -> {cpu[1]:.1f} ({100 * (cpu[1] / cpu[0] - 1):+.1f} %); machine "
-          f"probe {1e3 * probe[0]:.2f} -> {1e3 * probe[1]:.2f} ms, wall rate relative to it "
-          f"{100 * (relative[1] / relative[0] - 1):+.1f} %", flush=True)
-    return (at_end / at_full - 1, wall[1] / wall[0] - 1, cpu[1] / cpu[0] - 1,
-            relative[1] / relative[0] - 1)
+          f"CPU {cpu[0]:.1f} -> {cpu[1]:.1f} ({100 * (cpu[1] / cpu[0] - 1):+.1f} %)", flush=True)
+    return at_end / at_full - 1, wall[1] / wall[0] - 1, cpu[1] / cpu[0] - 1
 
 
 def main():
@@ -120,11 +106,10 @@ def main():
     parser.add_argument("--repeats", type=int, default=3, help="runs; medians are reported")
     args = parser.parse_args()
     runs = [measure(args.steps, args.memory, seed) for seed in range(args.repeats)]
-    rss, wall, cpu, relative = (100 * statistics.median(values) for values in zip(*runs))
+    rss, wall, cpu = (100 * statistics.median(values) for values in zip(*runs))
     print(f"thesis preset, median of {args.repeats} runs after the replay memory is full: "
           f"RSS {rss:+.1f} % (target <= +2 %); steps/s {wall:+.1f} % of wall time, "
-          f"{cpu:+.1f} % of CPU time, {relative:+.1f} % relative to the machine probe "
-          f"(target >= -5 %)")
+          f"{cpu:+.1f} % of CPU time (target >= -5 %)")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
-"""Issue 5's three figures in one run: the kill trials, resume equals uninterrupted, and flat
-memory and speed (each script's own output, then their last lines together).
+"""Issue 5's figures in one run: the kill trials, resume equals uninterrupted, flat memory and
+speed, and the step cost early and late (each script's own output, then their last lines).
 
     python bench/bench_reliability.py            # ~20 minutes on 2 cores
 """
@@ -10,7 +10,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 SCRIPTS = [("bench_kill.py", "--trials", "20"), ("bench_resume.py", "--trials", "5"),
-           ("bench_memory.py", "--steps", "20000", "--repeats", "3")]
+           ("bench_memory.py", "--steps", "20000", "--repeats", "3"),
+           ("bench_step_cost.py", "--early", "2000", "--late", "20000")]
 
 
 def main():

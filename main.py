@@ -352,15 +352,16 @@ def plot_command(argv):
     return 0
 
 
-def guarded(command):
-    """Run `command()`: a user mistake is one line on stderr and exit 2, a TrainingError exit 1."""
+def guarded(command, interrupted="stopped without a checkpoint (second interrupt)"):
+    """Run `command()`: a user mistake is one line on stderr and exit 2, a TrainingError exit 1,
+    an interrupt that reaches here the `interrupted` line and exit 130."""
     try:
         return command()
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("stopped without a checkpoint (second interrupt)", file=sys.stderr)
+        print(interrupted, file=sys.stderr)
         return 130
     except TrainingError as error:
         print(f"error: {error}", file=sys.stderr)
@@ -370,7 +371,7 @@ def guarded(command):
 def main(argv=None, prog="main.py", epilog=None):
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "plot":
-        return guarded(lambda: plot_command(argv[1:]))
+        return guarded(lambda: plot_command(argv[1:]), "plot stopped (interrupted)")
     return guarded(lambda: run(parse_args(argv, prog, epilog)))
 
 

@@ -138,3 +138,16 @@ def test_a_non_finite_loss_stops_with_exit_1_and_keeps_the_checkpoint(tmp_path):
     message = exploded.stderr.strip().splitlines()
     assert len(message) == 1 and "non-finite loss" in message[0] and "at step" in message[0]
     assert (tmp_path / "checkpoint.h5").read_bytes() == saved
+
+
+def test_ctrl_c_during_the_plot_command_is_one_line_and_exit_130(tmp_path):
+    import training
+    rows = "".join(f"{i},{10 * i},10,{i % 50},0.5,0.1,{i},20.0,{i}\n" for i in range(1, 400_001))
+    (tmp_path / "log.csv").write_text(",".join(training.LOG_FIELDS) + "\n" + rows)
+    process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), "plot", str(tmp_path)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.0)  # 400,000 rows take several seconds to read and draw
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=30)
+    assert process.returncode == 130
+    assert err.strip().splitlines() == ["plot stopped (interrupted)"]

@@ -63,18 +63,23 @@ def _fsync_rename(tmp, path):
         os.close(directory)
 
 
-def _checksum(handle):
-    """CRC32 over the model's weights and the agent group's arrays, in a fixed order."""
+def _datasets(handle):
+    """(name, array) of the model's weights and the agent group's arrays, in a fixed order."""
     names = []
     for root in ("model_weights", GROUP):
         if root in handle:
             handle[root].visit(lambda name, root=root: names.append(f"{root}/{name}"))
-    crc = 0
     for name in sorted(names):
-        item = handle[name]
-        if isinstance(item, h5py.Dataset):
-            crc = zlib.crc32(name.encode(), crc)
-            crc = zlib.crc32(np.ascontiguousarray(item[()]).tobytes(), crc)
+        if isinstance(handle[name], h5py.Dataset):
+            yield name, handle[name][()]
+
+
+def _checksum(handle):
+    """CRC32 over every array `_datasets` gives."""
+    crc = 0
+    for name, array in _datasets(handle):
+        crc = zlib.crc32(name.encode(), crc)
+        crc = zlib.crc32(np.ascontiguousarray(array).tobytes(), crc)
     return crc
 
 
@@ -195,7 +200,8 @@ def inspect(path):
             _refuse(path, "checksum mismatch: the file is damaged; use an earlier checkpoint")
         if meta.get("format") != FORMAT:
             _refuse(path, f"checkpoint format {meta.get('format')} (tool version "
-                          f"{meta.get('version')}); this tool (version {VERSION}) reads format {FORMAT}")
+                          f"{meta.get('version')}); this tool (version {VERSION}) reads "
+                          f"format {FORMAT}")
         _check_layers(path, model_config)
     return meta, settings
 
@@ -266,12 +272,8 @@ def differences(path_a, path_b):
     array, the game in progress, the counters, epsilon, the RNG states and the replay memory.
     Empty when a resumed run equals an uninterrupted one (`bench/bench_resume.py`)."""
     def contents(path):
-        items = {}
         with h5py.File(path, "r") as handle:
-            for root in ("model_weights", GROUP):
-                handle[root].visit(lambda name, root=root: items.update(
-                    {f"{root}/{name}": handle[f"{root}/{name}"][()]}
-                    if isinstance(handle[f"{root}/{name}"], h5py.Dataset) else {}))
+            items = dict(_datasets(handle))
             group = handle[GROUP]
             meta = json.loads(group.attrs["meta"])
             for key in ("step_count", "training_count", "epsilon", "episode", "best_mean"):

@@ -265,7 +265,7 @@ def _start_episode(run, lane_index, pipeline, observation, info):
 def _resume_games(agent, lanes, playing, saved):
     """Go on with the checkpoint's game in progress (`saved`) where it fits; lanes that start a
     new game instead close their open episode in the replay memory."""
-    resumed = Episode.resumed(lanes, saved) if saved is not None and not lanes.parallel else None
+    resumed = Episode.resumed(lanes, saved) if saved is not None else None
     if resumed is not None:
         playing[0] = resumed
     for i in range(len(playing)):
@@ -310,8 +310,7 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
 
     def checkpoint_now():
         learn_owed()  # a checkpoint never leaves gradient steps unaccounted
-        episode = None if lanes.parallel else playing[0].snapshot(lanes)
-        return save_checkpoint(agent, run, config, episode=episode)
+        return save_checkpoint(agent, run, config, episode=playing[0].snapshot(lanes))
 
     def learn_owed():
         nonlocal owed

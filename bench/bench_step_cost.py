@@ -67,15 +67,14 @@ def act_seconds(subject, times=1000):
     return (time.perf_counter() - start) / times
 
 
-def timed(first, second, rounds):
-    """{path: {"learn": s, "act": s}} medians, the two checkpoints loaded in the order given."""
+def timed(early, late, rounds, late_first):
+    """{path: {"learn": s, "act": s}} medians, both acting at the early checkpoint's epsilon."""
     __import__("main").quiet_tensorflow()
-    subjects = {}
-    for path in (first, second):
-        subjects[path] = loaded(path)
-    epsilon = subjects[first][0].epsilon if "early" in first else subjects[second][0].epsilon
+    first, second = (late, early) if late_first else (early, late)
+    subjects = {first: loaded(first)}
+    subjects[second] = loaded(second)
     for subject in subjects.values():
-        subject[0].epsilon = epsilon
+        subject[0].epsilon = subjects[early][0].epsilon
         learn_seconds(subject, 5), act_seconds(subject, 20)  # warm-up: traces and caches
     timings = {path: {"learn": [], "act": []} for path in subjects}
     for round_ in range(rounds):
@@ -91,9 +90,10 @@ def main():
     parser.add_argument("--late", type=int, default=20000)
     parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--time", nargs=2, metavar="CHECKPOINT", help=argparse.SUPPRESS)
+    parser.add_argument("--late-first", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.time:  # a child: time the two checkpoints, the first built first
-        print(json.dumps(timed(*args.time, args.rounds)))
+    if args.time:  # a child: time the early and late checkpoints
+        print(json.dumps(timed(*args.time, args.rounds, args.late_first)))
         return
     folder = Path(tempfile.mkdtemp())
     train(folder / "run", args.early)
@@ -102,9 +102,9 @@ def main():
     train(None, args.late - args.early, load=folder / "run" / "checkpoint.h5")
     early, late = str(folder / "early.h5"), str(folder / "run" / "checkpoint.h5")
     results = []
-    for order in ((early, late), (late, early)):
+    for order in ([], ["--late-first"]):
         child = subprocess.run([sys.executable, __file__, "--rounds", str(args.rounds), "--time",
-                                *order], check=True, capture_output=True, text=True)
+                                early, late, *order], check=True, capture_output=True, text=True)
         results.append(json.loads(child.stdout.strip().splitlines()[-1]))
     parts = []
     for part in ("learn", "act"):

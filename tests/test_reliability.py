@@ -8,8 +8,13 @@ import subprocess
 import sys
 import time
 
+import numpy as np
+import pytest
+
 import checkpoint
+import environment
 import plotting
+from config import preset
 from tests.conftest import ROOT, run_main
 
 TRAIN = ["--config", "cartpole", "--seed", "0", "--steps", "100000", "--set", "tensorboard=0",
@@ -89,6 +94,28 @@ def test_sigterm_during_a_plot_checkpoints_and_exits_0(tmp_path):
     assert "SIGTERM: saving a checkpoint" in out
     assert (tmp_path / "checkpoint.h5").exists() and (tmp_path / "train_plot.png").exists()
     assert checkpoint.inspect(tmp_path / "checkpoint.h5")[0]["episode"] >= 20
+
+
+@pytest.mark.parametrize("name", ["cartpole", "thesis"])
+def test_an_env_snapshot_restored_elsewhere_plays_on_identically(name):
+    config = preset(name)
+    env, _ = environment.make_env(config)
+    env.reset(seed=5)
+    for i in range(10):
+        env.step(i % 2)
+    values, arrays = environment.snapshot(env)
+    actions = [i % 2 for i in range(20)]  # CartPole stays up under these: no terminal
+    expected = [env.step(a)[:4] for a in actions]
+    other, _ = environment.make_env(config)
+    other.reset(seed=99)
+    assert environment.restore_snapshot(other, values, arrays)
+    for want, got in zip(expected, (other.step(a)[:4] for a in actions)):
+        assert np.array_equal(want[0], got[0]) and want[1:] == got[1:]
+    # an env built differently (no watchdog / no time limit) is left alone: a new game
+    different, _ = environment.make_env(config.replace(watchdog_steps=0) if name == "thesis"
+                                        else config.replace(env_id="MountainCar-v0"))
+    different.reset(seed=1)
+    assert not environment.restore_snapshot(different, values, arrays)
 
 
 # 3,000 steps with an evaluation at step 1,000 that plays 20,000 frames (a few seconds)

@@ -147,9 +147,10 @@ class Agent:
 
     def gradient_steps_due(self):
         """Training steps owed after this env step: gradient_steps every train_every steps
-        once learn_start transitions are stored."""
-        if not (len(self.memory) >= max(self.config.learn_start, self.batch_size)
-                and self.step_count % self.config.train_every == 0):
+        once learn_start transitions are stored (or the memory is full: episode ends take
+        slots too, so a learn_start near memory_size is reached that way)."""
+        stored = len(self.memory) >= max(self.config.learn_start, self.batch_size)
+        if not ((stored or self.memory.full) and self.step_count % self.config.train_every == 0):
             return 0
         steps = self.config.gradient_steps
         return self.config.train_every if steps == -1 else steps

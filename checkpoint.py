@@ -2,14 +2,16 @@
 
 `keras.models.load_model(path, compile=False)` on the file gives the online network alone.
 The group `dqn_agent` in the same file holds the rest: settings, counters, epsilon, target
-weights, optimizer variables, the NumPy RNG state and a CRC32 over every array. The replay
+weights, optimizer variables, the NumPy RNG state and a CRC32 over every array and attribute
+(format 2; format 1 covered the arrays only and is refused naming both). The replay
 memory goes to a sibling `<name>.replay.npz` (plain arrays, no pickle), paired with its `.h5`
 by a save id.
 
 Every write goes to a temporary file that is fsynced and then renamed over the old one, so a
 crash at any moment leaves the previous checkpoint whole. The `.h5`'s rename is the one commit
 point: a new replay waits under `<name>.replay.next.npz` until the `.h5` that names its save id
-is in place, and only then replaces the old replay. `inspect` and the checks in it use h5py
+is in place, and only then replaces the old replay; a failed save removes what it wrote, and
+the next save first settles a replay that a kill left waiting. `inspect` and the checks in it use h5py
 only (no TensorFlow), so a bad file is refused at once.
 """
 import json
@@ -25,9 +27,9 @@ from config import VERSION, Config
 from errors import UserError
 
 GROUP = "dqn_agent"
-FORMAT = 1
-ALLOWED_MODULES = ("keras", "keras.layers", "keras.initializers", "keras.regularizers",
-                   "keras.src", "builtins")
+FORMAT = 2  # 2: the CRC32 covers every attribute as well as every array
+ALLOWED_MODULES = ("keras", "builtins")  # and their submodules (keras.src.layers, ...)
+UNCHECKED_ATTRIBUTES = ("crc32", "complete")
 
 
 def replay_path(path):
@@ -52,7 +54,8 @@ def _replay_of(path, save_id):
     return None
 
 
-def _fsync_rename(tmp, path):
+def fsync_rename(tmp, path):
+    """Make `tmp` durable, then atomically put it at `path`."""
     with open(tmp, "rb+") as handle:
         os.fsync(handle.fileno())
     os.replace(tmp, path)
@@ -63,23 +66,41 @@ def _fsync_rename(tmp, path):
         os.close(directory)
 
 
+def _objects(handle):
+    """(name, object) of the file's root and every group and dataset in it, in a fixed order."""
+    names = []
+    handle.visit(names.append)
+    return [("/", handle)] + [(name, handle[name]) for name in sorted(names)]
+
+
 def _datasets(handle):
     """(name, array) of the model's weights and the agent group's arrays, in a fixed order."""
-    names = []
-    for root in ("model_weights", GROUP):
-        if root in handle:
-            handle[root].visit(lambda name, root=root: names.append(f"{root}/{name}"))
-    for name in sorted(names):
-        if isinstance(handle[name], h5py.Dataset):
-            yield name, handle[name][()]
+    for name, item in _objects(handle):
+        if isinstance(item, h5py.Dataset) and name.startswith(("model_weights/", GROUP + "/")):
+            yield name, item[()]
+
+
+def _attribute_bytes(value):
+    if isinstance(value, str):
+        return value.encode()
+    array = np.asarray(value)
+    if array.dtype.kind in "OSU":  # strings (Keras's layer and weight names): by their text
+        return "\0".join(str(item) for item in array.ravel().tolist()).encode()
+    return np.ascontiguousarray(array).tobytes()
 
 
 def _checksum(handle):
-    """CRC32 over every array `_datasets` gives."""
+    """CRC32 over every array and every attribute (settings, counters, RNG states, the model
+    configuration, ...) but the checksum and the completeness mark themselves."""
     crc = 0
-    for name, array in _datasets(handle):
+    for name, item in _objects(handle):
         crc = zlib.crc32(name.encode(), crc)
-        crc = zlib.crc32(np.ascontiguousarray(array).tobytes(), crc)
+        for key in sorted(item.attrs):
+            if key not in UNCHECKED_ATTRIBUTES:
+                crc = zlib.crc32(key.encode(), crc)
+                crc = zlib.crc32(_attribute_bytes(item.attrs[key]), crc)
+        if isinstance(item, h5py.Dataset):
+            crc = zlib.crc32(np.ascontiguousarray(item[()]).tobytes(), crc)
     return crc
 
 
@@ -94,27 +115,50 @@ def _read_arrays(group, name):
     return [sub[key][()] for key in sorted(sub)]
 
 
+def _saved_id(path):
+    """The save id of the checkpoint at `path`, or None where there is none to read."""
+    try:
+        with h5py.File(path, "r") as handle:
+            return json.loads(handle[GROUP].attrs["meta"])["save_id"]
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def _settle_replay(path):
+    """Finish what a save cut short between its commit and the replay's rename: a waiting
+    replay that the `.h5` names goes into place; one it does not name is stale and goes."""
+    waiting = _next_replay_path(path)
+    if not waiting.exists():
+        return
+    if _replay_of(path, _saved_id(path)) == waiting:
+        fsync_rename(waiting, replay_path(path))
+    else:
+        waiting.unlink()
+
+
 def save(path, agent, state, with_replay=False, episode=None):
     """Write `agent` (and `state`: run counters such as episode, best_mean) to `path`;
     `episode`, (plain values, arrays), is the game in progress, so a resumed run goes on
-    with it."""
+    with it. A failure leaves no new file behind and the previous checkpoint as it was."""
     path = Path(path)
     save_id = f"{agent.step_count}-{os.getpid()}-{np.random.default_rng().integers(1 << 62)}"
     tmp = path.with_name(path.stem + ".partial.h5")
     tmp_replay = replay_path(path).with_suffix(".partial")
+    _settle_replay(path)
     try:
         if with_replay:
             with open(tmp_replay, "wb") as handle:
                 np.savez(handle, save_id=np.array(save_id), **agent.memory.state_dict())
-            _fsync_rename(tmp_replay, _next_replay_path(path))
+            fsync_rename(tmp_replay, _next_replay_path(path))
         _write_h5(tmp, agent, state, with_replay, episode, save_id)
-        _fsync_rename(tmp, path)  # the commit point
+        fsync_rename(tmp, path)  # the commit point
     except BaseException:
-        for partial in (tmp, tmp_replay):
+        written = [tmp, tmp_replay] + ([_next_replay_path(path)] if with_replay else [])
+        for partial in written:  # a waiting replay here is this save's: settled above
             partial.unlink(missing_ok=True)
         raise
     if with_replay:
-        _fsync_rename(_next_replay_path(path), replay_path(path))
+        fsync_rename(_next_replay_path(path), replay_path(path))
     return path
 
 
@@ -151,13 +195,16 @@ def _refuse(path, why):
     raise UserError(f"{path}: {why}")
 
 
+def _allowed(module):
+    return any(module == name or module.startswith(name + ".") for name in ALLOWED_MODULES)
+
+
 def _check_layers(path, model_config):
     """Nothing in a checkpoint may run code: only Keras's own classes, no Lambda layers."""
     def walk(node):
         if isinstance(node, dict):
             if node.get("class_name") == "Lambda" or (
-                    "module" in node and node["module"] and
-                    not str(node["module"]).startswith(ALLOWED_MODULES)):
+                    node.get("module") and not _allowed(str(node["module"]))):
                 _refuse(path, f"refused: it names code to run ({node.get('class_name')} from "
                               f"{node.get('module')}); only plain Keras layers are loaded")
             for value in node.values():
@@ -189,20 +236,20 @@ def inspect(path):
             _refuse(path, "incomplete checkpoint (the write was interrupted); use an earlier one")
         try:
             meta = json.loads(group.attrs["meta"])
-            settings = Config.from_json(group.attrs["settings"])
-            model_config = json.loads(handle.attrs["model_config"])
+            if meta.get("format") != FORMAT:  # another format may check itself otherwise
+                _refuse(path, f"checkpoint format {meta.get('format')} (tool version "
+                              f"{meta.get('version')}); this tool (version {VERSION}) reads "
+                              f"format {FORMAT}")
+            _check_layers(path, json.loads(handle.attrs["model_config"]))
             crc = _checksum(handle)
+            if crc != int(group.attrs["crc32"]):
+                _refuse(path, "checksum mismatch: the file is damaged or was edited; use an "
+                              "earlier checkpoint")
+            settings = Config.from_json(group.attrs["settings"])
         except UserError:
             raise
         except Exception as error:  # any damage inside the file
             _refuse(path, f"damaged checkpoint ({type(error).__name__}); use an earlier one")
-        if crc != int(group.attrs["crc32"]):
-            _refuse(path, "checksum mismatch: the file is damaged; use an earlier checkpoint")
-        if meta.get("format") != FORMAT:
-            _refuse(path, f"checkpoint format {meta.get('format')} (tool version "
-                          f"{meta.get('version')}); this tool (version {VERSION}) reads "
-                          f"format {FORMAT}")
-        _check_layers(path, model_config)
     return meta, settings
 
 

@@ -6,6 +6,7 @@ line changes any field with `--set KEY=VALUE`. Nothing here imports TensorFlow.
 """
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field, fields
 
 import hooks
@@ -212,6 +213,8 @@ NON_NEGATIVE = ("max_steps", "final_eval_episodes", "epsilon_decay", "learn_star
                 "grad_clip_norm", "l2_regularization",
                 "lr_decay_steps", "max_negative_rewards", "early_stop_grace", "reward_increment")
 UNIT_INTERVAL = ("discount_factor", "epsilon", "epsilon_min", "epsilon_test")
+# The thesis CNN's 8x8/4, 4x4/2 and 3x3/1 convolutions need a frame of at least this size.
+THESIS_CNN_MIN_FRAME = 36
 
 
 def _parse_value(name, kind, text):
@@ -247,6 +250,10 @@ def apply_overrides(config, assignments):
 
 
 def validate(config):
+    for item in fields(Config):
+        value = getattr(config, item.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UserError(f"{item.name}={value}: must be a finite number")
     for name, allowed in {**CHOICES, **_registered_choices()}.items():
         if getattr(config, name) not in allowed:
             raise UserError(f"{name}={getattr(config, name)}: choose one of {', '.join(allowed)}")
@@ -273,8 +280,17 @@ def validate(config):
         raise UserError(f"gas_weight={config.gas_weight}: must be at least 1 (1 = uniform)")
     if not 0 <= config.dropout < 1:
         raise UserError(f"dropout={config.dropout}: must be at least 0 and below 1")
-    if config.memory_size < 2 * config.num_envs:
-        raise UserError(f"memory_size={config.memory_size} is too small for num_envs={config.num_envs}")
+    per_env = config.memory_size // config.num_envs
+    if per_env <= config.frame_stack:
+        raise UserError(f"memory_size={config.memory_size} leaves {per_env} transitions per env "
+                        f"(num_envs={config.num_envs}), not more than frame_stack="
+                        f"{config.frame_stack}: raise memory_size")
+    if config.learn_start > config.memory_size:
+        raise UserError(f"learn_start={config.learn_start} is larger than memory_size="
+                        f"{config.memory_size}: learning would never start")
+    if config.network == "thesis_cnn" and config.frame_size < THESIS_CNN_MIN_FRAME:
+        raise UserError(f"frame_size={config.frame_size}: the thesis CNN needs frames of at "
+                        f"least {THESIS_CNN_MIN_FRAME}x{THESIS_CNN_MIN_FRAME}")
     if config.batch_size > config.memory_size:
         raise UserError(f"batch_size={config.batch_size} is larger than memory_size={config.memory_size}")
     if config.eval_every and not (config.eval_episodes or config.eval_frames):

@@ -8,3 +8,7 @@ class UserError(Exception):
 
 class TrainingError(Exception):
     """Training cannot go on (a non-finite loss or Q-value); the last good checkpoint is kept."""
+
+
+class SecondInterrupt(KeyboardInterrupt):
+    """A second Ctrl-C while the first one's checkpoint and stop are under way: stop at once."""

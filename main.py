@@ -19,10 +19,14 @@ import time
 from pathlib import Path
 
 from config import apply_overrides, preset, validate
-from errors import TrainingError, UserError
+from errors import SecondInterrupt, TrainingError, UserError
 from preprocessing import preprocess, shift  # noqa: F401  (the thesis's names live here too)
 
-ARCHITECTURE = ("network", "hidden_units", "dueling", "frame_stack", "frame_size", "optimizer")
+# Settings that shape the saved network or what it is fed (a Normalization or Dropout layer has
+# no weights, a crop changes the frames): fixed once a checkpoint exists.
+FIXED_ON_LOAD = ("network", "hidden_units", "dueling", "frame_stack", "frame_size", "optimizer",
+                 "normalize_inputs", "crop_top", "crop_bottom", "dropout", "env_adapter",
+                 "car_actions")
 
 
 def parse_args(argv, prog="main.py", epilog=None):
@@ -68,11 +72,8 @@ def resolve_config(args):
         if args.config:
             raise UserError("--config cannot be combined with --load: the checkpoint's settings "
                             "are used (change them with --set)")
-        meta, config = checkpoint.inspect(args.load)
-        changed = {item.partition("=")[0] for item in args.set} & set(ARCHITECTURE)
-        if changed:
-            raise UserError(f"--set {', '.join(sorted(changed))}: cannot change the network of "
-                            f"a checkpoint; start a new run instead")
+        meta, saved = checkpoint.inspect(args.load)
+        config = saved
     else:
         config = preset(args.config or "thesis")
     if args.env is not None:
@@ -80,12 +81,34 @@ def resolve_config(args):
     if args.seed is not None:
         config = config.replace(seed=args.seed)
     config = apply_overrides(config, args.set)
+    if meta is not None:
+        changed = [name for name in FIXED_ON_LOAD if getattr(config, name) != getattr(saved, name)]
+        if changed:
+            raise UserError(f"--set {', '.join(changed)}: changes what the checkpoint's network "
+                            f"computes; keep the checkpoint's value or start a new run")
     if config.seed < 0:
         config = config.replace(seed=int.from_bytes(os.urandom(3), "little"))
     return validate(config), meta
 
 
-def writable_run_dir(args, config):
+def check_run_dir(args, run_dir):
+    """Training writes RUN/checkpoint.h5 and RUN/log.csv: refuse where that would overwrite a
+    run other than the one being resumed (a best file's folder, a fresh start in a used one)."""
+    held = [name for name in ("checkpoint.h5", "log.csv") if (run_dir / name).exists()]
+    newest = run_dir / "checkpoint.h5"
+    resuming = args.load and newest.exists() and newest.samefile(args.load)
+    if not held or resuming:
+        return
+    resume = f"resume with --load {newest}, or " if newest.exists() else ""
+    if args.load:
+        raise UserError(f"{args.load} is not {run_dir}'s newest state: training from it there "
+                        f"would overwrite its {' and '.join(held)}; {resume}go on from "
+                        f"{Path(args.load).name} in a new folder with --run-dir NEW")
+    raise UserError(f"{run_dir} already holds a run ({', '.join(held)}); {resume}choose a new "
+                    f"--run-dir")
+
+
+def writable_run_dir(args, config, training=True):
     if args.run_dir:
         run_dir = Path(args.run_dir)
     elif args.load:
@@ -93,6 +116,8 @@ def writable_run_dir(args, config):
     else:
         slug = config.env_id.replace("/", "_")
         run_dir = Path("checkpoints") / f"{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if training:
+        check_run_dir(args, run_dir)
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=run_dir):
@@ -150,16 +175,14 @@ def quiet_tensorflow():
 
 
 def check_video():
-    try:
-        import moviepy  # noqa: F401
-    except ImportError:
-        raise UserError("--video needs moviepy: pip install -e \".[video]\"") from None
+    import video
+    video.check_available()
 
 
-def video_env(env, folder):
-    from gymnasium.wrappers import RecordVideo
-    return RecordVideo(env, str(folder), episode_trigger=lambda episode: True,
-                       disable_logger=True)
+def video_env(env, folder, prefix):
+    """Every episode of `env` recorded as folder/PREFIX-episode-K.mp4 when it ends."""
+    import video
+    return video.EpisodeVideo(env, folder, prefix)
 
 
 def observation_bounds(config, observation_space):
@@ -183,12 +206,18 @@ def build_agent(config, pipeline, total_action, observation_space=None):
     keras.utils.set_random_seed(config.seed)
     if config.deterministic:
         tf.config.experimental.enable_op_determinism()
-    return Agent(total_action, learning_rate=config.learning_rate,
-                 input_dimension=pipeline.state_shape, batch_size=config.batch_size,
-                 discount_factor=config.discount_factor, memory_size=config.memory_size,
-                 epsilon=config.epsilon, epsilon_decay=config.epsilon_decay, config=config,
-                 frame_dtype=pipeline.frame_dtype, seed=config.seed,
-                 observation_bounds=observation_bounds(config, observation_space))
+    bounds = observation_bounds(config, observation_space)
+    try:
+        return Agent(total_action, learning_rate=config.learning_rate,
+                     input_dimension=pipeline.state_shape, batch_size=config.batch_size,
+                     discount_factor=config.discount_factor, memory_size=config.memory_size,
+                     epsilon=config.epsilon, epsilon_decay=config.epsilon_decay, config=config,
+                     frame_dtype=pipeline.frame_dtype, seed=config.seed, observation_bounds=bounds)
+    except (ValueError, TypeError) as error:  # Keras refusing the layers these settings make
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise UserError(f"network={config.network} cannot be built for states "
+                        f"{pipeline.state_shape} with these settings ({reason}); change "
+                        f"frame_size, frame_stack or the network") from None
 
 
 def load_plugins():
@@ -200,6 +229,8 @@ def restored_agent(args, config, meta, pipeline, total_action, evaluate_only,
                    observation_space=None):
     """The agent, with --load's checkpoint restored into it when one is given."""
     agent = build_agent(config, pipeline, total_action, observation_space)
+    if not evaluate_only:
+        agent.networks.trace()
     if meta is not None:
         import checkpoint
         replay_note = checkpoint.restore(args.load, agent, meta, with_replay=not evaluate_only)
@@ -209,11 +240,11 @@ def restored_agent(args, config, meta, pipeline, total_action, evaluate_only,
     return agent
 
 
-def evaluation_env(config, run_dir, video):
+def evaluation_env(config, run_dir, video, prefix="eval"):
     import environment
     env, pipeline = environment.make_env(config, render_mode="rgb_array" if video else None,
                                          for_eval=True)
-    return (video_env(env, run_dir / "videos") if video else env), pipeline
+    return (video_env(env, run_dir / "videos", prefix) if video else env), pipeline
 
 
 def evaluate_checkpoint(args, episodes):
@@ -222,38 +253,46 @@ def evaluate_checkpoint(args, episodes):
     config, meta = resolve_config(args)
     if args.video:
         check_video()
-    run_dir = writable_run_dir(args, config) if args.video else None
-    env, pipeline = evaluation_env(config, run_dir, args.video)
-    total_action = int(env.action_space.n)
-    import checkpoint
-    checkpoint.check_fits(args.load, meta, pipeline.state_shape, total_action, config.env_id)
-    note = environment.describe(config)
-    if note:
-        print(note, flush=True)
-    agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=True,
-                           observation_space=env.observation_space)
-    import training
-    stop = training.StopFlag().install()
-    result = training.evaluate(agent, env, pipeline, config, episodes, stop=stop,
-                               seed=config.seed + 1)
-    env.close()
+    run_dir = writable_run_dir(args, config, training=False) if args.video else None
+    env, pipeline = evaluation_env(config, run_dir, args.video, prefix="test")
+    try:
+        total_action = int(env.action_space.n)
+        import checkpoint
+        checkpoint.check_fits(args.load, meta, pipeline.state_shape, total_action, config.env_id)
+        note = environment.describe(config)
+        if note:
+            print(note, flush=True)
+        agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=True,
+                               observation_space=env.observation_space)
+        import training
+        stop = training.StopFlag().install()
+        result = training.evaluate(agent, env, pipeline, config, episodes, stop=stop,
+                                   seed=config.seed + 1)
+    finally:
+        env.close()  # writes the last recorded episode
     return result, config
+
+
+STOPPED = 130  # exit code of a test that a signal cut short: its figures are not a result
 
 
 def run(args):
     load_plugins()
     if args.evaluate:
         result, _ = evaluate_checkpoint(args, args.evaluate)
-        print(f"{result['episodes']} test episodes: {result['mean']:.1f} ± {result['std']:.1f} "
-              f"(max {result['max']:g}, min {result['min']:g})")
+        import training
+        print(training.describe(result))
         if args.json:
             print(json.dumps(result))
-        return 0
+        return 0 if result["complete"] else STOPPED
     import environment
     import lanes as lanes_module
     config, meta = resolve_config(args)
     if args.video:
         check_video()
+        if not (config.eval_every or config.final_eval_episodes):
+            raise UserError("--video records evaluation and final-test episodes, and this run "
+                            "has neither; set eval_every=N or final_eval_episodes=N")
     note = environment.describe(config)
     run_dir = writable_run_dir(args, config)
     empty_before = not any(run_dir.iterdir())
@@ -267,15 +306,14 @@ def run(args):
         if note:
             print(note, flush=True)
         check_memory(config, pipeline)
-    except UserError:
+        agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=False,
+                               observation_space=lanes.observation_space)
+    except (UserError, KeyboardInterrupt):
         if empty_before and not any(run_dir.iterdir()):
-            run_dir.rmdir()  # a refused start leaves no empty run folder behind
+            run_dir.rmdir()  # a refused or interrupted start leaves no empty run folder
         raise
-    agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=False,
-                           observation_space=lanes.observation_space)
     import training
     stop = training.StopFlag().install()
-    eval_env = evaluation_env(config, run_dir, args.video) if config.eval_every else None
     print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
           f"{config.num_envs} env{'s' if config.num_envs > 1 else ''})", flush=True)
     run_state = meta if meta is not None else {}
@@ -283,19 +321,25 @@ def run(args):
     if meta is not None:
         import checkpoint
         resume = checkpoint.read_episode(args.load)
+    eval_env = evaluation_env(config, run_dir, args.video) if config.eval_every else None
     try:
         summary = training.train(agent, lanes, config, training.Run(run_dir, run_state),
                                  steps=args.steps, episodes=args.episodes, eval_env=eval_env,
                                  stop=stop, seed=config.seed + agent.step_count, resume=resume)
+        print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "
+              f"{summary['episodes']} episodes)", flush=True)
+        if (config.final_eval_episodes and not summary["interrupted"]
+                and (not config.max_steps or agent.step_count >= config.max_steps)):
+            test_env = evaluation_env(config, run_dir, args.video, prefix="final-test")
+            try:
+                summary["final_eval"] = final_evaluation(agent, config, test_env, summary, stop)
+            finally:
+                test_env[0].close()
+            summary["interrupted"] = stop.requested
     finally:
         lanes.close()
-    print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "
-          f"{summary['episodes']} episodes)", flush=True)
-    if (config.final_eval_episodes and not summary["interrupted"]
-            and (not config.max_steps or agent.step_count >= config.max_steps)):
-        test_env = eval_env or evaluation_env(config, run_dir, False)
-        summary["final_eval"] = final_evaluation(agent, config, test_env, summary, stop)
-        test_env[0].close()
+        if eval_env is not None:
+            eval_env[0].close()  # writes the last recorded evaluation episode
     if args.json:
         print(json.dumps(summary))
     return 0
@@ -320,12 +364,12 @@ def final_evaluation(agent, config, eval_env, summary, stop):
                                stop=stop, seed=config.seed + 10_000)
     threshold = gymnasium.spec(config.env_id).reward_threshold
     verdict = ""
-    if threshold is not None:
-        result["solved"] = result["mean"] >= threshold
-        verdict = (f": solved (threshold {threshold:g})" if result["solved"]
+    if threshold is not None:  # only a whole test is judged
+        result["solved"] = result["complete"] and result["mean"] >= threshold
+        verdict = ("" if not result["complete"] else
+                   f": solved (threshold {threshold:g})" if result["solved"]
                    else f": not solved (threshold {threshold:g})")
-    print(f"Final evaluation with {source}: {result['mean']:.1f} ± {result['std']:.1f} over "
-          f"{result['episodes']} episodes{verdict}", flush=True)
+    print(training.describe(result, f"Final evaluation with {source}") + verdict, flush=True)
     return result
 
 
@@ -352,14 +396,18 @@ def plot_command(argv):
     return 0
 
 
-def guarded(command, interrupted="stopped without a checkpoint (second interrupt)"):
+def guarded(command, interrupted="stopped during start-up (interrupted); nothing was written"):
     """Run `command()`: a user mistake is one line on stderr and exit 2, a TrainingError exit 1,
-    an interrupt that reaches here the `interrupted` line and exit 130."""
+    an interrupt that reaches here (before the stop flag takes signals over, or its second
+    one) a line saying which and exit 130."""
     try:
         return command()
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except SecondInterrupt:
+        print("stopped at once (second interrupt): no new checkpoint", file=sys.stderr)
+        return 130
     except KeyboardInterrupt:
         print(interrupted, file=sys.stderr)
         return 130

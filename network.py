@@ -153,6 +153,12 @@ class DeepQNetwork:
                                     input_signature=[tf.TensorSpec(state[1:], self.input_dtype)])
         self._sync = tf.function(self._assign_target)
 
+    def trace(self):
+        """Trace the compiled training burst and forward pass now, not inside their first call
+        (so a run's timers and its first steps measure the loop, not TensorFlow's tracing)."""
+        self._burst.get_concrete_function()
+        self._forward.get_concrete_function()
+
     def next_values(self, next_states):
         """The operator over the next state's Q-values: max (with Double DQN: the online net's
         argmax, valued by the target net) or mellowmax, log(mean(exp(w q))) / w (Asadi and

@@ -10,9 +10,8 @@ GAME_CROPS = {"ms_pacman": (0, 172)}
 def preprocess(observation, size=84, crop=(0, None)):
     """An ALE screen (grey HxW or RGB HxWx3, uint8) to a size x size uint8 grey frame."""
     image = observation[crop[0]:crop[1]]
-    mode = "L" if image.ndim == 2 else "RGB"
-    picture = Image.fromarray(image, mode)
-    if mode == "RGB":
+    picture = Image.fromarray(np.ascontiguousarray(image))  # "L" for grey, "RGB" for colour
+    if picture.mode != "L":
         picture = picture.convert("L")
     return np.asarray(picture.resize((size, size), Image.BILINEAR), dtype=np.uint8)
 

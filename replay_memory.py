@@ -49,6 +49,11 @@ class ReplayMemory:
         """Transitions stored (complete steps, each with its next frame)."""
         return self.transitions
 
+    @property
+    def full(self):
+        """Every slot written: from now on each new step replaces the oldest."""
+        return self.count == self.capacity
+
     def _write(self, frame, start):
         i = self.cursor
         self.transitions -= int(self.valid[i])
@@ -104,7 +109,10 @@ class ReplayMemory:
         idx = np.empty(0, dtype=np.int64)
         while idx.size < batch_size:
             draw = self.rng.integers(0, self.count, size=2 * batch_size)
-            idx = np.concatenate([idx, draw[self._sampleable(draw)]])
+            kept = draw[self._sampleable(draw)]
+            if not kept.size and not self._sampleable(np.arange(self.count)).any():
+                raise ValueError("no transition in the replay memory can be sampled yet")
+            idx = np.concatenate([idx, kept])
         return idx[:batch_size]
 
     def states(self, idx):
@@ -185,6 +193,10 @@ class MultiLaneMemory:
 
     def __len__(self):
         return sum(len(lane) for lane in self.lanes)
+
+    @property
+    def full(self):
+        return all(lane.full for lane in self.lanes)
 
     @property
     def nbytes(self):

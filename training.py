@@ -3,8 +3,10 @@
 One `Run` owns a run folder: `log.csv` (a row per episode), `checkpoint.h5` (+ replay),
 `[mean]_best.h5`, the plots, `preprocessed.png` and TensorBoard scalars.
 """
+import collections
 import csv
 import math
+import os
 import signal
 import sys
 import time
@@ -16,7 +18,7 @@ from PIL import Image
 import checkpoint
 import hooks
 import plotting
-from errors import TrainingError  # noqa: F401  (training.TrainingError, as before)
+from errors import SecondInterrupt, TrainingError
 
 LOG_FIELDS = ["episode", "steps", "episode_steps", "score", "epsilon", "loss", "training_count",
               "avg100", "wall_time"]
@@ -35,7 +37,7 @@ class StopFlag:
 
     def _handle(self, signum, frame):
         if self.requested:
-            raise KeyboardInterrupt
+            raise SecondInterrupt
         self.requested = True
         print(f"\n{signal.Signals(signum).name}: saving a checkpoint and stopping", flush=True)
 
@@ -69,15 +71,23 @@ class Run:
                 "eval_pending": self.eval_pending}
 
     def open_log(self, step_count):
-        """Continue log.csv: rows after the checkpoint's step (an interrupted tail) are dropped."""
+        """Continue log.csv: rows after the checkpoint's step (an interrupted tail) are dropped,
+        by an atomic rewrite, so a kill at any moment leaves the old log or the new one."""
         path = self.dir / "log.csv"
-        rows = [r for r in plotting.read_log(path) if int(r["steps"]) <= step_count] \
-            if path.exists() else []
-        self.scores = [float(r["score"]) for r in rows]
-        with open(path, "w", newline="") as handle:
-            writer = csv.DictWriter(handle, LOG_FIELDS)
-            writer.writeheader()
-            writer.writerows({k: r[k] for k in LOG_FIELDS} for r in rows)
+        rows = plotting.read_log(path) if path.exists() else []
+        kept = [r for r in rows if None not in r.values() and all(r.get(k) for k in LOG_FIELDS)
+                and int(r["steps"]) <= step_count]
+        self.scores = [float(r["score"]) for r in kept]
+        if not path.exists() or len(kept) < len(rows) or _torn_tail(path):
+            tmp = path.with_name("log.csv.partial")
+            try:
+                with open(tmp, "w", newline="") as handle:
+                    writer = csv.DictWriter(handle, LOG_FIELDS)
+                    writer.writeheader()
+                    writer.writerows({k: r[k] for k in LOG_FIELDS} for r in kept)
+                checkpoint.fsync_rename(tmp, path)
+            finally:
+                tmp.unlink(missing_ok=True)
         self.log_file = open(path, "a", newline="")
         self.log = csv.DictWriter(self.log_file, LOG_FIELDS)
 
@@ -90,6 +100,16 @@ class Run:
             self.log_file.close()
         if self.writer is not None:
             self.writer.close()
+
+
+def _torn_tail(path):
+    """The file's last line has no newline: a write was cut off there."""
+    with open(path, "rb") as handle:
+        handle.seek(0, os.SEEK_END)
+        if handle.tell() == 0:
+            return True
+        handle.seek(-1, os.SEEK_END)
+        return handle.read(1) != b"\n"
 
 
 def _tensorboard(run, config):
@@ -112,13 +132,18 @@ def _scalars(run, config, step, values):
 
 
 def evaluate(agent, env, pipeline, config, episodes=0, frames=0, stop=None, seed=None):
-    """Play with epsilon_test: `episodes` games, or whole games until `frames` steps are used.
-    Returns mean, std, max, min, episodes and the scores."""
+    """Play with epsilon_test: `episodes` whole games, or whole games until `frames` are used,
+    counted as the thesis's `frame_counter` counts them (figure 5.43): one per reset and one per
+    env step (an agent step, `frameskip` emulator frames). Returns mean, std, max, min (None when
+    no game finished), the episodes played and their scores, and `complete`: False when a stop
+    cut the test short, so its figures are not the test's result."""
     scores, used = [], 0
+    stopped = False
     while (len(scores) < episodes) if episodes else (used < frames):
         observation, _ = env.reset(seed=seed if not scores else None)
         state, _ = pipeline.reset(observation)
         score, done = 0.0, False
+        used += 1
         while not done:
             observation, reward, terminated, truncated, _ = env.step(
                 agent.choose_action(state, testing=True))
@@ -126,14 +151,37 @@ def evaluate(agent, env, pipeline, config, episodes=0, frames=0, stop=None, seed
             score += float(reward)
             used += 1
             done = terminated or truncated
-            if stop is not None and stop.requested:
+            stopped = stop is not None and stop.requested
+            if stopped:
                 break
-        if stop is not None and stop.requested:
+        if stopped:
             break
         scores.append(score)
-    values = np.asarray(scores) if scores else np.zeros(1)
-    return {"mean": float(values.mean()), "std": float(values.std()), "max": float(values.max()),
-            "min": float(values.min()), "episodes": len(scores), "scores": scores}
+    return summarize(scores, complete=not stopped, episodes=episodes, frames=frames)
+
+
+def summarize(scores, complete, episodes=0, frames=0):
+    """The test's figures over `scores`; `episodes` or `frames` is the budget it was given."""
+    values = np.asarray(scores, dtype=np.float64)
+    stats = ({name: float(getattr(values, name)()) for name in ("mean", "std", "max", "min")}
+             if len(values) else dict.fromkeys(("mean", "std", "max", "min")))
+    budget = {"requested_episodes": episodes} if episodes else {"requested_frames": frames}
+    return {**stats, "episodes": len(scores), "complete": complete, **budget, "scores": scores}
+
+
+def describe(result, what="test"):
+    """One line for a test's result; a stopped one says so and what it played."""
+    played = result["episodes"]
+    wanted = (f"{result['requested_episodes']} episodes" if "requested_episodes" in result
+              else f"{result['requested_frames']:,} frames")
+    if not played:
+        figures = "no episode finished"
+    else:
+        figures = (f"{result['mean']:.1f} ± {result['std']:.1f} over {played} episode"
+                   f"{'s' if played > 1 else ''} (max {result['max']:g}, min {result['min']:g})")
+    if not result["complete"]:
+        return f"{what} stopped before its {wanted} were played: {figures}; not a result"
+    return f"{what}: {figures}"
 
 
 def save_checkpoint(agent, run, config, path=None, with_replay=None, episode=None):
@@ -159,10 +207,9 @@ def _evaluate_and_keep_best(agent, eval_env, config, run, stop):
         agent.test_rng.bit_generator.state = rng_state
         run.eval_pending = True
         return result
+    print(describe(result, f"Evaluation at step {agent.step_count:,}"), flush=True)
     if not result["episodes"]:
         return result
-    print(f"Evaluation at step {agent.step_count:,}: {result['mean']:.1f} ± {result['std']:.1f} "
-          f"over {result['episodes']} episodes (max {result['max']:g})", flush=True)
     _scalars(run, config, agent.step_count, {"eval/mean": result["mean"]})
     if config.best_by == "eval":
         _keep_if_best(agent, run, config, result["mean"], f"{result['mean']:.1f}_best.h5")
@@ -170,11 +217,12 @@ def _evaluate_and_keep_best(agent, eval_env, config, run, stop):
 
 
 def _keep_if_best(agent, run, config, value, name):
-    """Save the network as run folder/`name` (no replay) when `value` beats the best so far."""
+    """Save the network as run folder/`name` (no replay) when `value` beats the best so far;
+    the best so far rises only once that file is written."""
     if value > run.best_mean:
-        run.best_mean = value
         path = save_checkpoint(agent, run, config, run.dir / name, False)
-        run.best_path = str(path) if path else run.best_path
+        if path:
+            run.best_mean, run.best_path = value, str(path)
 
 
 def _keep_best_average(agent, run, config):
@@ -274,8 +322,17 @@ def _resume_games(agent, lanes, playing, saved):
     return resumed is not None
 
 
-def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=None, seed=None,
-          resume=None):
+def train(agent, lanes, config, run, **budget):
+    """`_train`, with the run's log and TensorBoard writer closed however it ends (a training
+    fault included), so no buffered scalar is lost."""
+    try:
+        return _train(agent, lanes, config, run, **budget)
+    finally:
+        run.close()
+
+
+def _train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=None, seed=None,
+           resume=None):
     """Train until `steps` more env steps or `episodes` more episodes (or max_episodes).
     `lanes` steps one env or several in parallel; every env step is one transition, counted
     by the epsilon schedule, the learning rule and the checkpoint and evaluation schedules.
@@ -288,7 +345,7 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
     progbar = _progress(steps or episodes)
     done = {"steps": 0, "episodes": 0}
     last_eval = None
-    tick, tick_steps = time.time(), 0
+    meter = SpeedMeter(agent.step_count)
 
     def budget_left():
         if config.max_steps and agent.step_count >= config.max_steps:
@@ -299,6 +356,7 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
             return done["episodes"] < episodes
         return run.episode < config.max_episodes
 
+    started = time.perf_counter()
     observations, infos = lanes.reset(seed=seed)
     playing = [_start_episode(run, i, pipeline, observation, info) for i, (pipeline, observation,
                info) in enumerate(zip(lanes.pipelines, observations, infos))]
@@ -351,9 +409,8 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
                 run.episode += 1
                 agent.episode_ended(run.episode)
                 done["episodes"] += 1
-                tick_steps += episode.steps
                 run.scores.append(episode.score)
-                _log_episode(agent, run, config, episode, tick, tick_steps)
+                _log_episode(agent, run, config, episode, meter.rate(agent.step_count))
                 _keep_best_average(agent, run, config)
                 if progbar and episodes:
                     progbar.update(done["episodes"])
@@ -365,24 +422,39 @@ def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=No
             next_checkpoint = (agent.step_count // every + 1) * every
         if progbar and steps:
             progbar.update(min(done["steps"], steps))
-        if time.time() - tick > 30:
-            tick, tick_steps = time.time(), 0
+    loop_seconds = time.perf_counter() - started
     # a budget or a stop mid-episode: the partial games are not logged (a resumed run goes on
     # with lane 0's where its env's state could be saved)
     path = checkpoint_now()
     if run.scores:
         _plot(run, config)
-    run.close()
     return {"steps": agent.step_count, "episodes": run.episode, "training_count":
             agent.training_count, "epsilon": agent.epsilon, "checkpoint": str(path),
-            "interrupted": stop.requested, "last_eval": last_eval, "best_path": run.best_path}
+            "interrupted": stop.requested, "last_eval": last_eval, "best_path": run.best_path,
+            "loop_seconds": loop_seconds}
 
 
-def _log_episode(agent, run, config, episode, tick, tick_steps):
+class SpeedMeter:
+    """Env steps per second over the last `window` seconds (at least the last two readings),
+    so consecutive episodes of a steady run print about the same rate."""
+
+    def __init__(self, step, window=60.0, clock=time.perf_counter):
+        self.window, self.clock = window, clock
+        self.readings = collections.deque([(clock(), step)])
+
+    def rate(self, step):
+        now = self.clock()
+        self.readings.append((now, step))
+        while len(self.readings) > 2 and now - self.readings[1][0] >= self.window:
+            self.readings.popleft()
+        then, before = self.readings[0]
+        return (step - before) / max(now - then, 1e-9)
+
+
+def _log_episode(agent, run, config, episode, rate):
     score = episode.score
     avg100 = float(np.mean(run.scores[-100:]))
     loss = float(np.mean(episode.losses)) if episode.losses else float("nan")
-    rate = tick_steps / max(time.time() - tick, 1e-9)
     row = {"episode": run.episode, "steps": agent.step_count, "episode_steps": episode.steps,
            "score": score, "epsilon": round(agent.epsilon, 6), "loss": loss,
            "training_count": agent.training_count, "avg100": round(avg100, 3),

@@ -13,6 +13,8 @@ from preprocessing import FramePipeline
 
 from car_racing.processimage import processimage
 
+CAR_FRAME = 96  # CarRacing's state_pixels
+
 # (steering, gas, brake); steering -1 is left. Appendix B, in the report's order.
 ALL_ACTIONS = np.array([[s, g, b] for s in (-1, 0, 1) for g in (1, 0) for b in (0.5, 0)],
                        dtype=np.float32)
@@ -78,6 +80,10 @@ def make_car_env(config, render_mode=None, for_eval=False):
     if config.env_id not in gym.registry or not config.env_id.startswith("CarRacing"):
         raise UserError(f"env_adapter=car_racing drives CarRacing (e.g. CarRacing-v3), "
                         f"not {config.env_id!r}")
+    if config.frame_size != CAR_FRAME:
+        raise UserError(f"frame_size={config.frame_size}: CarRacing's frames are "
+                        f"{CAR_FRAME}x{CAR_FRAME} and are fed as they are; leave frame_size at "
+                        f"{CAR_FRAME}")
     env = gym.make(config.env_id, render_mode=render_mode, continuous=True,
                    disable_env_checker=True)  # it would warn about the skipped frames
     env = DiscreteActions(env, action_table(config.car_actions))
@@ -93,7 +99,7 @@ PRESET = Config(
     lr_decay_steps=200_000, loss="mse",
     epsilon=1.0, epsilon_min=0.05, epsilon_decay=0.95 / 100_000, epsilon_test=0.0,
     learn_start=1_000, memory_size=150_000, target_update_every=1_000, batch_size=64,
-    discount_factor=0.95, train_every=1, frame_stack=3, frame_size=96, clip_rewards=False,
+    discount_factor=0.95, train_every=1, frame_stack=3, frame_size=CAR_FRAME, clip_rewards=False,
     watchdog_steps=0, action_repeat=3, max_negative_rewards=8, early_stop_grace=10,
     reward_increment=0.2, reward_increment_on="positive", exploration="gas", car_actions=5,
     gas_weight=15.0, num_envs=2, eval_every=25_000, eval_episodes=5, eval_frames=0,

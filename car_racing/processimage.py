@@ -1,9 +1,10 @@
 """Report 003's `processimage`: a 96x96 RGB CarRacing frame to one grey uint8 channel with the
-grass turned white and the score digits (bottom left) covered by a black square."""
+grass turned white and the bar at the bottom (score digits, speed, ABS, steering and gyroscope
+indicators: the bottom 12 rows) black."""
 import numpy as np
 
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R 601, as PIL's "L"
-SCORE_BOX = (slice(84, 96), slice(0, 13))  # rows, columns of the score digits in the 96x96 frame
+BAR_ROWS = slice(84, 96)  # CarRacing draws its indicator bar in the 96x96 frame's last 12 rows
 
 
 def grass_mask(frame):
@@ -16,5 +17,5 @@ def grass_mask(frame):
 def processimage(frame):
     grey = (frame.astype(np.float32) @ LUMA).astype(np.uint8)
     grey[grass_mask(frame)] = 255
-    grey[SCORE_BOX] = 0
+    grey[BAR_ROWS] = 0
     return grey

@@ -46,8 +46,12 @@ def results(argv):
     out = Path(args.out) if args.out else Path(args.load).parent
     main.load_plugins()
     result, config = main.evaluate_checkpoint(args, args.episodes)
-    if not result["episodes"]:
-        raise UserError("stopped before the first test episode ended: nothing to report")
+    if not result["complete"]:  # a part of the test is not the test: nothing is written
+        import training
+        print(training.describe(result) + f"; nothing written to {out}")
+        if args.json:
+            print(json.dumps({**result, "env_id": config.env_id, "checkpoint": args.load}))
+        return main.STOPPED
     import numpy as np
     from car_racing.plot import test_figures
     scores = np.asarray(result["scores"])
@@ -66,7 +70,8 @@ def results(argv):
         print(path)
     if args.json:
         print(json.dumps({"mean": float(kept.mean()), "std": float(kept.std()),
-                          "episodes": len(kept), "played": len(scores), "scores": scores.tolist(),
+                          "episodes": len(kept), "played": len(scores), "complete": True,
+                          "solved": bool(kept.mean() >= 900), "scores": scores.tolist(),
                           "env_id": config.env_id, "checkpoint": args.load}))
     return 0
 

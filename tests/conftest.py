@@ -21,3 +21,16 @@ def tiny_config():
     from config import preset
     return preset("cartpole").replace(hidden_units=(8,), memory_size=64, batch_size=8,
                                       learn_start=8, seed=0)
+
+
+def training_parts(config, run_dir):
+    """A real agent, real env lanes and a run folder for driving `training.train` directly."""
+    import lanes as lanes_module
+    import main
+    import training
+    main.load_plugins()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lanes = lanes_module.Lanes(config)
+    agent = main.build_agent(config, lanes.pipeline, int(lanes.action_space.n),
+                             lanes.observation_space)
+    return agent, lanes, training.Run(run_dir)

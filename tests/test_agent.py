@@ -14,11 +14,17 @@ def test_epsilon_decays_linearly_to_its_floor(tiny_config):
     assert agent.epsilon_at(2) == 0.5  # a pure function of the step count
 
 
-def test_thesis_schedule_reaches_the_floor_after_a_million_steps():
+def test_thesis_schedule_reaches_the_floor_after_a_million_steps(tiny_config):
     from config import preset
-    config = preset("thesis")
-    floor_step = (config.epsilon - config.epsilon_min) / config.epsilon_decay
-    assert round(floor_step) == 1_000_000
+    thesis = preset("thesis")
+    agent = make_agent(tiny_config.replace(epsilon=thesis.epsilon, epsilon_min=thesis.epsilon_min,
+                                           epsilon_decay=thesis.epsilon_decay))
+    assert agent.epsilon_at(500_000) == pytest.approx(0.55)
+    assert agent.epsilon_at(999_000) > 0.1 and agent.epsilon_at(1_000_000) == pytest.approx(0.1)
+    assert agent.epsilon_at(5_000_000) == 0.1
+    agent.step_count = 999_999
+    agent.update_epsilon()  # the millionth step
+    assert agent.epsilon == pytest.approx(0.1)
 
 
 def test_max_q_breaks_ties_at_random(tiny_config):

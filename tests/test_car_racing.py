@@ -8,7 +8,7 @@ import pytest
 import car_racing  # noqa: F401  (registers the preset and hooks)
 import environment
 from car_racing.car_dqn import ALL_ACTIONS, SELECTED_ACTIONS, gas_weights
-from car_racing.processimage import SCORE_BOX, grass_mask, processimage
+from car_racing.processimage import BAR_ROWS, grass_mask, processimage
 from config import preset
 from tests.conftest import ROOT
 
@@ -40,8 +40,10 @@ def test_processimage_on_a_real_frame(driving_frame):
     grass = grass_mask(driving_frame)
     assert grass.mean() > 0.3  # this view is mostly grass
     assert (grey[grass] == 255).all()
-    assert (grey[SCORE_BOX] == 0).all()
-    assert driving_frame[SCORE_BOX].max() > 200  # the digits were there before masking
+    assert (grey[BAR_ROWS] == 0).all() and (grey[BAR_ROWS].shape == (12, 96))
+    bar = driving_frame[84:96]
+    assert (bar[:, :13].max() > 200) and (bar[:, 13:].max() > 0)  # digits and indicators
+    assert grey[:84].max() > 0
     road = (driving_frame == [102, 102, 102]).all(axis=-1)  # road tiles of the default colours
     assert road.any() and abs(int(np.median(grey[road])) - 102) <= 2
 
@@ -139,22 +141,41 @@ def test_cli_smoke_run_writes_everything(car_run):
     assert "2 envs" in result.stdout
 
 
-def test_logged_score_is_the_raw_reward(car_run):
-    """The replay holds reward + 0.2 * step on tile steps; the log holds the env's score."""
-    run_dir, _ = car_run
-    first_score = float(next(csv.DictReader(open(run_dir / "log.csv")))["score"])
-    with np.load(run_dir / "checkpoint.replay.npz") as replay:
-        for lane in (0, 1):
-            rewards, terminals = replay[f"lane{lane}_rewards"], replay[f"lane{lane}_terminals"]
-            valid = replay[f"lane{lane}_valid"]
-            length = int(np.flatnonzero(~valid)[0])  # episode 1's transitions come first
-            stored = rewards[:length].astype(np.float64)
-            steps = np.arange(1, length + 1)
-            raw = np.where(stored > 0, stored - 0.2 * steps, stored)
-            if abs(raw.sum() - first_score) < 1e-3 * max(1, abs(first_score)):
-                assert (stored > raw).any()  # the increment was applied to some steps
-                return
-    pytest.fail("no lane's first episode matches the first logged score")
+def test_the_replay_holds_the_increment_and_the_log_the_raw_score(tmp_path):
+    """Through the real loop (one env): every stored reward is the env's, plus 0.2 x the step
+    in the episode where the env paid a tile; each logged score is the env's own sum."""
+    import training
+    from tests.conftest import training_parts
+    config = CAR.replace(num_envs=1, seed=0, memory_size=2000, learn_start=2000, eval_every=0,
+                         plot_every=0, tensorboard=False, checkpoint_every=10 ** 9)
+    agent, lanes, run = training_parts(config, tmp_path)
+    raw, ends = [], []
+    stepped = lanes.step_wait
+
+    def recorded():  # the env's own rewards, as the loop receives them
+        steps = stepped()
+        raw.append(steps[0].reward)
+        ends.append(steps[0].ended)
+        return steps
+    lanes.step_wait = recorded
+    try:
+        training.train(agent, lanes, config, run, steps=150)
+    finally:
+        lanes.close()
+    expected, episode = [], 0
+    for reward, ended in zip(raw, ends):
+        episode += 1
+        expected.append(reward + 0.2 * episode if reward > 0 else reward)
+        if ended:
+            episode = 0
+    memory = agent.memory
+    stored = memory.rewards[:memory.count][memory.valid[:memory.count]]
+    assert len(stored) == len(raw) and (np.asarray(raw) > 0).any()
+    assert stored == pytest.approx(np.asarray(expected, np.float32), abs=1e-4)
+    scores = [float(r["score"]) for r in csv.DictReader(open(tmp_path / "log.csv"))]
+    boundaries = np.flatnonzero(ends) + 1
+    assert scores and scores == pytest.approx(
+        [sum(part) for part in np.split(np.asarray(raw), boundaries)[:len(scores)]])
 
 
 def test_results_and_resume(car_run, tmp_path):

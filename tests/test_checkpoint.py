@@ -85,11 +85,114 @@ def test_a_crash_mid_save_keeps_the_old_checkpoint_and_its_replay(tmp_path, tiny
     assert "checkpoint not written (disk full); the previous one is intact" in capsys.readouterr().err
     monkeypatch.undo()
     assert path.read_bytes() == before
-    assert sorted(p.name for p in tmp_path.iterdir() if "partial" in p.name) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.h5",
+                                                          "checkpoint.replay.npz"]
     meta, _ = checkpoint.inspect(path)
     assert meta["episode"] == 1
     restored = make_agent(tiny_config)
     assert "restored: 40 transitions" in checkpoint.restore(path, restored, meta)
+
+
+def test_a_replay_left_waiting_by_a_kill_is_settled_by_the_next_save(tmp_path, tiny_config,
+                                                                     monkeypatch):
+    """A kill between the .h5's commit and the replay's rename leaves the committed replay
+    under .replay.next.npz; the next save puts it in place before writing its own, so a
+    failure of that save still leaves the committed checkpoint with its replay."""
+    agent = trained_agent(tiny_config)
+    path = checkpoint.save(tmp_path / "checkpoint.h5", agent, {"episode": 1}, with_replay=True)
+    waiting = tmp_path / "checkpoint.replay.next.npz"
+    (tmp_path / "checkpoint.replay.npz").rename(waiting)  # as the kill left it
+
+    def crash(*args, **kwargs):
+        raise OSError("disk full")
+    monkeypatch.setattr(checkpoint, "_checksum", crash)
+    with pytest.raises(OSError):
+        checkpoint.save(path, trained_agent(tiny_config, steps=60), {"episode": 2}, True)
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.h5",
+                                                          "checkpoint.replay.npz"]
+    meta, _ = checkpoint.inspect(path)
+    assert "restored: 40 transitions" in checkpoint.restore(path, make_agent(tiny_config), meta)
+
+
+@pytest.mark.parametrize("edit", ["settings", "meta", "rng", "episode", "model_config",
+                                  "layer_names"])
+def test_every_attribute_is_covered_by_the_checksum(tmp_path, tiny_config, edit):
+    agent = trained_agent(tiny_config)
+    path = checkpoint.save(tmp_path / "checkpoint.h5", agent, {"episode": 4},
+                           episode=({"score": 3.0}, {"state": np.zeros(4)}))
+    with h5py.File(path, "a") as handle:
+        group = handle[checkpoint.GROUP]
+        if edit == "settings":
+            group.attrs["settings"] = tiny_config.replace(learning_rate=0.5).to_json()
+        elif edit == "meta":
+            group.attrs["meta"] = json.dumps({**json.loads(group.attrs["meta"]),
+                                              "step_count": 10 ** 6})
+        elif edit == "rng":
+            group.attrs["rng"] = json.dumps(np.random.default_rng(7).bit_generator.state)
+        elif edit == "episode":
+            group["episode"].attrs["values"] = json.dumps({"score": 999.0})
+        elif edit == "model_config":
+            config = json.loads(handle.attrs["model_config"])
+            config["config"]["name"] = "renamed"
+            handle.attrs["model_config"] = json.dumps(config)
+        else:
+            names = handle["model_weights"].attrs["layer_names"]
+            handle["model_weights"].attrs["layer_names"] = names[::-1]
+    with pytest.raises(UserError, match="checksum mismatch"):
+        checkpoint.inspect(path)
+
+
+@pytest.mark.parametrize("module, refused", [("keras_evil", True), ("kerasx.layers", True),
+                                             ("builtins_more", True), ("os", True),
+                                             ("keras.src.layers", False), ("keras", False)])
+def test_the_module_allowlist_matches_whole_module_names(module, refused):
+    model_config = {"class_name": "Dense", "module": module, "config": {}}
+    if refused:
+        with pytest.raises(UserError, match="code to run"):
+            checkpoint._check_layers("c.h5", model_config)
+    else:
+        checkpoint._check_layers("c.h5", model_config)
+
+
+def test_the_best_so_far_rises_only_once_its_file_is_written(tmp_path, tiny_config, monkeypatch,
+                                                             capsys):
+    import training
+    agent = trained_agent(tiny_config)
+    run = training.Run(tmp_path)
+
+    def crash(*args, **kwargs):
+        raise OSError("disk full")
+    monkeypatch.setattr(checkpoint, "_checksum", crash)
+    training._keep_if_best(agent, run, tiny_config, 50.0, "50.0_best.h5")
+    assert run.best_mean == -np.inf and run.best_path is None
+    assert "checkpoint not written (disk full)" in capsys.readouterr().err
+    monkeypatch.undo()
+    training._keep_if_best(agent, run, tiny_config, 40.0, "40.0_best.h5")  # still a better one
+    assert run.best_mean == 40.0 and run.best_path == str(tmp_path / "40.0_best.h5")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["40.0_best.h5"]
+
+
+def test_the_log_rewrite_on_resume_is_atomic(tmp_path, monkeypatch):
+    import csv
+
+    import training
+    log = tmp_path / "log.csv"
+    rows = "".join(f"{i},{10 * i},10,1.0,0.5,0.1,{i},1.0,{i}\n" for i in range(1, 6))
+    log.write_text(",".join(training.LOG_FIELDS) + "\n" + rows)
+    before = log.read_bytes()
+
+    def killed(self, rows):
+        raise OSError("killed")
+    monkeypatch.setattr(csv.DictWriter, "writerows", killed)
+    with pytest.raises(OSError):
+        training.Run(tmp_path).open_log(step_count=30)  # rows after step 30 are dropped
+    assert log.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["log.csv"]
+    monkeypatch.undo()
+    run = training.Run(tmp_path)
+    run.open_log(step_count=30)
+    run.close()
+    assert [r["steps"] for r in csv.DictReader(open(log))] == ["10", "20", "30"]
 
 
 def test_truncated_and_foreign_files_are_refused(tmp_path, tiny_config):
@@ -146,6 +249,6 @@ def test_a_checkpoint_of_another_format_is_refused_naming_both_versions(tmp_path
     with h5py.File(path, "a") as handle:
         handle[checkpoint.GROUP].attrs["meta"] = json.dumps({**meta, "format": 99,
                                                              "version": "9.0"})
-    expected = rf"format 99 \(tool version 9\.0\).*\(version {VERSION}\) reads format 1"
+    expected = rf"format 99 \(tool version 9\.0\).*\(version {VERSION}\) reads format 2"
     with pytest.raises(UserError, match=expected):
         checkpoint.inspect(path)

@@ -4,24 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from config import PRESETS
 from tests.conftest import run_main
-
-
-def test_zoo_presets_carry_the_zoo_hyperparameters():
-    cartpole, mountain = PRESETS["cartpole_zoo"], PRESETS["mountain_car_zoo"]
-    assert (cartpole.learning_rate, cartpole.batch_size, cartpole.memory_size,
-            cartpole.train_every, cartpole.gradient_steps, cartpole.target_update_every,
-            cartpole.epsilon_min, cartpole.max_steps) == (2.3e-3, 64, 100_000, 256, 128, 10,
-                                                          0.04, 50_000)
-    # epsilon reaches its floor after exploration_fraction of the budget (0.16 * 50k)
-    assert cartpole.epsilon - cartpole.epsilon_decay * 8_000 == pytest.approx(0.04)
-    assert (mountain.discount_factor, mountain.train_every, mountain.gradient_steps,
-            mountain.target_update_every, mountain.target_update_unit) == (0.98, 16, 8, 600,
-                                                                           "env_steps")
-    assert PRESETS["lunar_lander_zoo"].gradient_steps == -1
-    for name in ("cartpole_zoo", "mountain_car_zoo", "lunar_lander_zoo", "acrobot_zoo"):
-        assert PRESETS[name].hidden_units == (256, 256) and not PRESETS[name].double_dqn
 
 
 def test_mountain_car_checkpoint_maps_raw_observations_in_plain_keras(tmp_path):

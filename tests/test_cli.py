@@ -30,6 +30,19 @@ def assert_user_error(result, *fragments):
     (["--evaluate", "3"], "needs --load"),
     (["--load", "no/such/checkpoint.h5"], "no such checkpoint"),
     (["--config", "cartpole", "--set", "memory_size=100000000000"], "is free"),
+    # non-finite floats (nan would pin epsilon at its floor, inf blow up the optimizer)
+    (["--set", "epsilon_decay=nan"], "must be a finite number"),
+    (["--set", "learning_rate=inf"], "must be a finite number"),
+    (["--set", "grad_clip_norm=nan"], "must be a finite number"),
+    (["--set", "l2_regularization=nan"], "must be a finite number"),
+    (["--set", "reward_increment=nan"], "must be a finite number"),
+    (["--config", "car_racing", "--set", "gas_weight=nan"], "must be a finite number"),
+    # settings that make the network unbuildable or learning impossible, refused up front
+    (["--set", "frame_size=7", "--steps", "10"], "at least 36x36"),
+    (["--set", "network=car_cnn", "frame_size=20", "--steps", "10"], "cannot be built"),
+    (["--config", "car_racing", "--set", "frame_size=84", "--steps", "10"], "leave frame_size"),
+    (["--set", "memory_size=8", "num_envs=2", "--steps", "10"], "not more than frame_stack=4"),
+    (["--set", "learn_start=5000", "--steps", "10"], "learning would never start"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, fragment):
     assert_user_error(run_main(*args), fragment)
@@ -142,12 +155,12 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_0(tmp_path):
     assert resumed.returncode == 0, resumed.stderr[-2000:]
 
 
-def test_video_without_moviepy_is_a_user_error():
+def test_video_without_its_encoder_is_a_user_error():
     import importlib.util
-    if importlib.util.find_spec("moviepy") is not None:
-        pytest.skip("moviepy is installed here")
+    if importlib.util.find_spec("imageio_ffmpeg") is not None:
+        pytest.skip("imageio-ffmpeg is installed here")
     assert_user_error(run_main("--config", "cartpole", "--video", "--steps", "10"),
-                      "needs moviepy")
+                      "needs imageio-ffmpeg")
 
 
 def test_a_refused_start_leaves_no_empty_run_folder(tmp_path):
@@ -155,3 +168,200 @@ def test_a_refused_start_leaves_no_empty_run_folder(tmp_path):
     assert_user_error(run_main("--env", "Pendulum-v1", "--config", "cartpole", "--run-dir",
                                run_dir), "discrete actions")
     assert not run_dir.exists()
+
+
+def test_a_refused_network_leaves_no_run_folder(tmp_path):
+    run_dir = tmp_path / "run"
+    assert_user_error(run_main("--set", "network=car_cnn", "frame_size=20", "--steps", "10",
+                               "--run-dir", run_dir), "cannot be built")
+    assert not run_dir.exists()
+
+
+def test_learning_starts_once_the_memory_is_full_when_learn_start_equals_its_size(tmp_path):
+    # episode ends take slots too: 64 slots never hold 64 transitions
+    result = run_main("--config", "cartpole", "--steps", "100", "--seed", "0", "--run-dir",
+                      tmp_path, "--set", "memory_size=64", "learn_start=64", "batch_size=8",
+                      "tensorboard=0", "--json")
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert json.loads(result.stdout.strip().splitlines()[-1])["training_count"] > 0
+
+
+@pytest.mark.parametrize("setting", ["normalize_inputs=1", "crop_top=10", "crop_bottom=150",
+                                     "dropout=0.5"])
+def test_a_setting_that_changes_what_the_network_computes_is_fixed_on_load(cartpole_run, setting):
+    run_dir, _ = cartpole_run
+    before = (run_dir / "checkpoint.h5").read_bytes()
+    assert_user_error(run_main("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set",
+                               setting), setting.partition("=")[0], "network computes")
+    assert (run_dir / "checkpoint.h5").read_bytes() == before
+
+
+def test_the_same_value_of_a_fixed_setting_is_accepted_on_load(cartpole_run):
+    run_dir, _ = cartpole_run
+    result = run_main("--load", run_dir / "checkpoint.h5", "--evaluate", "1", "--set",
+                      "normalize_inputs=0", "dueling=0")
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
+def test_training_from_a_best_file_never_overwrites_the_run(tmp_path):
+    run_dir = tmp_path / "run"
+    trained = run_main("--config", "cartpole", "--steps", "600", "--seed", "0", "--run-dir",
+                       run_dir, "--set", "tensorboard=0", "eval_every=300", "eval_episodes=2",
+                       "learn_start=100")
+    assert trained.returncode == 0, trained.stderr[-2000:]
+    best = next(run_dir.glob("*_best.h5"))
+    saved = {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()}
+    refused = run_main("--load", best, "--steps", "100")
+    assert_user_error(refused, "overwrite", f"--load {run_dir / 'checkpoint.h5'}", "--run-dir")
+    assert {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()} == saved
+    # a fresh start in the used folder is refused the same way
+    assert_user_error(run_main("--config", "cartpole", "--steps", "10", "--run-dir", run_dir),
+                      "already holds a run")
+    assert {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()} == saved
+    # going on from the best weights in a new folder is allowed
+    branch = tmp_path / "branch"
+    result = run_main("--load", best, "--steps", "100", "--run-dir", branch, "--json")
+    assert result.returncode == 0, result.stderr[-2000:]
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert summary["checkpoint"] == str(branch / "checkpoint.h5")
+    assert {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()} == saved
+
+
+def stopped_evaluation(checkpoint_path, episodes, *extra):
+    """--evaluate with SIGINT sent once the test is under way: (returncode, stdout, stderr)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from tests.conftest import ROOT
+    process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), "--load",
+                                str(checkpoint_path), "--evaluate", str(episodes), "--json",
+                                *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    for line in process.stdout:
+        if line.startswith("resumed "):
+            break
+    time.sleep(1.5)
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=60)
+    return process.returncode, out, err
+
+
+def test_a_stopped_evaluate_says_so_and_is_not_a_result(cartpole_run):
+    run_dir, _ = cartpole_run
+    code, out, err = stopped_evaluation(run_dir / "checkpoint.h5", 1_000_000)
+    assert code == 130, err[-2000:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["complete"] is False and summary["requested_episodes"] == 1_000_000
+    assert 0 < summary["episodes"] < 1_000_000
+    line = next(line for line in out.splitlines() if line.startswith("test"))
+    assert "stopped before its 1000000 episodes were played" in line and "not a result" in line
+    assert f"over {summary['episodes']} episodes" in line
+
+
+def test_a_final_test_stopped_before_its_end_is_never_solved(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+    # a 1,000,000-episode final test after 300 steps: SIGINT lands inside it
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
+         "--run-dir", str(tmp_path), "--steps", "300", "--json", "--set", "tensorboard=0",
+         "final_eval_episodes=1000000"], stdout=subprocess.PIPE, text=True)
+    for line in process.stdout:
+        if line.startswith("checkpoint: "):
+            break
+    import time
+    time.sleep(2)
+    process.send_signal(signal.SIGINT)
+    out, _ = process.communicate(timeout=60)
+    assert process.returncode == 0
+    summary = json.loads(out.strip().splitlines()[-1])
+    final = summary["final_eval"]
+    assert final["complete"] is False and final["solved"] is False and summary["interrupted"]
+    assert "solved" not in next(line for line in out.splitlines()
+                                if line.startswith("Final evaluation"))
+
+
+def test_ctrl_c_during_start_up_says_what_happened(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+    process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), "--config", "cartpole",
+                                "--run-dir", str(tmp_path / "run"), "--steps", "100"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in process.stdout:  # printed just before TensorFlow is imported
+        if line.startswith("replay memory: "):
+            break
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=60)
+    assert process.returncode == 130
+    assert err.strip().splitlines() == ["stopped during start-up (interrupted); nothing was "
+                                        "written"]
+    assert not (tmp_path / "run").exists()
+
+
+def test_nature_preset_builds_and_steps(tmp_path):
+    result = run_main("--config", "nature", "--steps", "150", "--seed", "0", "--run-dir",
+                      tmp_path, "--set", "memory_size=2000", "learn_start=100", "--json")
+    assert result.returncode == 0, result.stderr[-2000:]
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert summary["steps"] == 150 and summary["training_count"] == (150 - 100) // 4 + 1
+    import checkpoint
+    _, settings = checkpoint.inspect(tmp_path / "checkpoint.h5")
+    assert (settings.env_id, settings.loss, settings.life_loss_terminal) == (
+        "ALE/MsPacman-v5", "huber", True)
+
+
+def test_video_records_every_evaluation_and_final_test_episode(tmp_path):
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")  # CI installs the video extra
+    result = run_main("--config", "cartpole", "--steps", "200", "--seed", "0", "--run-dir",
+                      tmp_path, "--video", "--json", "--set", "tensorboard=0", "eval_every=100",
+                      "eval_episodes=2", "final_eval_episodes=2", "learn_start=50",
+                      timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    videos = tmp_path / "videos"
+    names = sorted(p.name for p in videos.glob("*.mp4"))
+    # two evaluations of two episodes (the eval env's episodes are numbered on), two test ones
+    assert names == ["eval-episode-0.mp4", "eval-episode-1.mp4", "eval-episode-2.mp4",
+                     "eval-episode-3.mp4", "final-test-episode-0.mp4",
+                     "final-test-episode-1.mp4"], names
+    for index, score in enumerate(summary["final_eval"]["scores"]):  # CartPole: 1 per step
+        path = videos / f"final-test-episode-{index}.mp4"
+        assert path.stat().st_size > 0
+        reader = imageio_ffmpeg.read_frames(str(path))
+        meta = next(reader)
+        frames = sum(1 for _ in reader)
+        assert frames == int(score) + 1  # the reset frame, then one per step
+        assert meta["size"] == (600, 400) and meta["fps"] == 50
+
+
+def test_video_with_nothing_to_record_is_a_user_error(tmp_path):
+    pytest.importorskip("imageio_ffmpeg")
+    assert_user_error(run_main("--config", "cartpole", "--video", "--steps", "10", "--run-dir",
+                               tmp_path / "run"), "neither")
+
+
+def test_resume_with_two_envs_continues_counters_replay_and_log(tmp_path):
+    first = run_main("--config", "cartpole", "--steps", "300", "--seed", "0", "--run-dir",
+                     tmp_path, "--json", "--set", "num_envs=2", "tensorboard=0",
+                     "learn_start=100", timeout=180)
+    assert first.returncode == 0, first.stderr[-2000:]
+    before = json.loads(first.stdout.strip().splitlines()[-1])
+    resumed = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "200", "--json",
+                       timeout=180)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    after = json.loads(resumed.stdout.strip().splitlines()[-1])
+    assert "replay memory restored: " in resumed.stdout and "2 envs" in resumed.stdout
+    restored = int(resumed.stdout.split("replay memory restored: ")[1].split()[0].replace(",", ""))
+    assert restored == 300  # every step of both lanes came back
+    assert after["steps"] == 500 and after["training_count"] > before["training_count"]
+    with open(tmp_path / "log.csv") as handle:
+        episodes = [int(r["episode"]) for r in csv.DictReader(handle)]
+    assert episodes == list(range(1, after["episodes"] + 1))

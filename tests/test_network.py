@@ -57,11 +57,18 @@ def test_train_returns_the_loss_of_the_taken_action(loss, expected):
 
 
 def test_epochs_repeat_the_step_on_one_batch():
+    """epochs=5 (thesis case B) is five gradient steps toward one fixed target: the same
+    weights as five separate steps on that batch, which move further than one step."""
     one = constant_q_network(Q_1000, Q_0100, learning_rate=0.01, optimizer="adam", epochs=1)
     five = constant_q_network(Q_1000, Q_0100, learning_rate=0.01, optimizer="adam", epochs=5)
     one.train(batch(action=3))
+    right_after_one = one.model.get_weights()[-1][3]  # Q(., Right): 0.6, its target 0.63
+    for _ in range(4):
+        one.train(batch(action=3))
     five.train(batch(action=3))
-    assert int(one.optimizer.iterations) == 1 and int(five.optimizer.iterations) == 5
+    for a, b in zip(one.model.get_weights(), five.model.get_weights()):
+        assert a == pytest.approx(b, abs=1e-7)
+    assert five.model.get_weights()[-1][3] - right_after_one > 0.005  # more than one step moved
 
 
 def test_thesis_network_matches_figure_5_5():
@@ -102,3 +109,28 @@ def test_load_path_loads_weights_as_the_thesis_constructor_does(tmp_path):
     assert np.allclose(loaded.target_model.predict(state[None], verbose=0)[0],
                        loaded.predict(state), rtol=1e-5, atol=1e-6)  # the target starts as a copy
     # (predict is the MLP's NumPy actor: equal to Keras's forward pass up to float rounding)
+
+
+def test_a_mixed_bfloat16_train_step_computes_in_bfloat16_and_matches_float32():
+    rng = np.random.default_rng(0)
+    states = rng.integers(0, 256, (8, 4, 84, 84), dtype=np.uint8)
+    sample = (states, rng.integers(0, 9, 8), rng.normal(size=8).astype(np.float32),
+              rng.integers(0, 256, (8, 4, 84, 84), dtype=np.uint8), np.zeros(8, np.float32))
+    full = DeepQNetwork(9, input_dimension=(4, 84, 84), config=preset("thesis").replace(seed=0))
+    half = DeepQNetwork(9, input_dimension=(4, 84, 84),
+                        config=preset("thesis").replace(precision="mixed_bfloat16"))
+    try:
+        half.set_weights(full.model.get_weights())
+        half.target_model.set_weights(full.target_model.get_weights())
+        conv = next(layer for layer in half.model.layers if "conv" in layer.name)
+        assert conv.compute_dtype == "bfloat16" and conv.kernel.dtype == "float32"
+        q_half, q_full = half.predict(states), full.predict(states)
+        assert np.abs(q_half - q_full).max() < 0.02 * np.abs(q_full).max() + 1e-3
+        before = half.model.get_weights()
+        loss_half, loss_full = half.train(sample), full.train(sample)
+        assert np.isfinite(loss_half) and loss_half == pytest.approx(loss_full, rel=0.05)
+        moved = [not np.array_equal(a, b) for a, b in zip(before, half.model.get_weights())]
+        assert all(moved)
+    finally:
+        import keras
+        keras.mixed_precision.set_global_policy("float32")

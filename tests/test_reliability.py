@@ -29,6 +29,9 @@ def kill_trials(run_dir, trials, seed=0):
     checked, last_step = 0, 0
     for _ in range(trials):
         checkpoint = run_dir / "checkpoint.h5"
+        if not checkpoint.exists():  # killed before its first checkpoint: start the run anew
+            for path in run_dir.iterdir():
+                path.unlink()
         resume = ["--load", str(checkpoint)] if checkpoint.exists() else ["--run-dir", str(run_dir)]
         args = TRAIN[2:] if resume[0] == "--load" else TRAIN
         process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), *resume, *args],
@@ -63,7 +66,7 @@ def test_ctrl_c_during_an_evaluation_checkpoints_and_exits_0(tmp_path):
     process = subprocess.Popen(
         [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
          "--run-dir", str(tmp_path), "--set", "tensorboard=0", "eval_every=600",
-         "eval_episodes=0", "eval_frames=1000000000", "learn_start=100000"],
+         "eval_episodes=0", "eval_frames=1000000000", "learn_start=50000"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     for line in process.stdout:
         if line.startswith("Evaluating at step"):
@@ -78,22 +81,41 @@ def test_ctrl_c_during_an_evaluation_checkpoints_and_exits_0(tmp_path):
     assert (tmp_path / "checkpoint.h5").exists()
 
 
-def test_sigterm_during_a_plot_checkpoints_and_exits_0(tmp_path):
-    process = subprocess.Popen(
-        [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
-         "--run-dir", str(tmp_path), "--set", "tensorboard=0", "plot_every=20"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    for line in process.stdout:  # episode 20 is logged, then its plots are drawn
-        if line.startswith("Eps: 20 "):
-            break
-    started = time.time()
-    process.send_signal(signal.SIGTERM)
-    out, err = process.communicate(timeout=60)
-    assert process.returncode == 0, err[-2000:]
-    assert time.time() - started < 15
-    assert "SIGTERM: saving a checkpoint" in out
-    assert (tmp_path / "checkpoint.h5").exists() and (tmp_path / "train_plot.png").exists()
-    assert checkpoint.inspect(tmp_path / "checkpoint.h5")[0]["episode"] >= 20
+# main.py with the plot that episode 20 starts sending SIGTERM to its own process, then
+# drawing; each plot call leaves "start N" / "end N" in plots.txt
+PLOT_THEN_SIGTERM = r"""
+import os, signal, sys
+sys.path.insert(0, sys.argv[1])
+import main, plotting
+drawn, calls = plotting.plot_run, []
+
+def plot_run(run_dir):
+    calls.append(len(calls) + 1)
+    with open(os.path.join(run_dir, "plots.txt"), "a") as log:
+        log.write(f"start {calls[-1]}\n")
+    if calls[-1] == 1:
+        os.kill(os.getpid(), signal.SIGTERM)  # the signal lands while this plot is drawn
+    paths = drawn(run_dir)
+    with open(os.path.join(run_dir, "plots.txt"), "a") as log:
+        log.write(f"end {calls[-1]}\n")
+    return paths
+
+plotting.plot_run = plot_run
+sys.exit(main.main(sys.argv[2:]))
+"""
+
+
+def test_sigterm_during_a_plot_finishes_it_then_checkpoints_and_exits_0(tmp_path):
+    process = subprocess.run(
+        [sys.executable, "-c", PLOT_THEN_SIGTERM, str(ROOT), "--config", "cartpole", "--seed",
+         "0", "--run-dir", str(tmp_path), "--set", "tensorboard=0", "plot_every=20"],
+        capture_output=True, text=True, timeout=120)
+    assert process.returncode == 0, process.stderr[-2000:]
+    assert "SIGTERM: saving a checkpoint" in process.stdout
+    # the plot in progress ran to its end before the loop stopped (the end-of-run plot follows)
+    assert (tmp_path / "plots.txt").read_text().splitlines()[:2] == ["start 1", "end 1"]
+    meta, _ = checkpoint.inspect(tmp_path / "checkpoint.h5")
+    assert meta["episode"] == 20  # stopped after the episode whose plot was interrupted
 
 
 @pytest.mark.parametrize("name", ["cartpole", "thesis"])

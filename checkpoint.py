@@ -3,7 +3,7 @@
 `keras.models.load_model(path, compile=False)` on the file gives the online network alone.
 The group `dqn_agent` in the same file holds the rest: settings, counters, epsilon, target
 weights, optimizer variables, the NumPy RNG state and a CRC32 over every array and attribute
-(format 2; format 1 covered the arrays only and is refused naming both). The replay
+(format 2; format 1's files, whose CRC32 covers the arrays only, still load). The replay
 memory goes to a sibling `<name>.replay.npz` (plain arrays, no pickle), paired with its `.h5`
 by a save id.
 
@@ -27,7 +27,8 @@ from config import VERSION, Config
 from errors import UserError
 
 GROUP = "dqn_agent"
-FORMAT = 2  # 2: the CRC32 covers every attribute as well as every array
+FORMAT = 2  # written; 2: the CRC32 covers every attribute as well as every array
+READABLE = (1, 2)  # 1: the CRC32 covers the arrays only (files written before version 2)
 ALLOWED_MODULES = ("keras", "builtins")  # and their submodules (keras.src.layers, ...)
 UNCHECKED_ATTRIBUTES = ("crc32", "complete")
 
@@ -89,9 +90,16 @@ def _attribute_bytes(value):
     return np.ascontiguousarray(array).tobytes()
 
 
-def _checksum(handle):
+def _checksum(handle, attributes=True):
     """CRC32 over every array and every attribute (settings, counters, RNG states, the model
-    configuration, ...) but the checksum and the completeness mark themselves."""
+    configuration, ...) but the checksum and the completeness mark themselves; format 1's
+    (`attributes=False`) over the arrays `_datasets` gives only."""
+    if not attributes:
+        crc = 0
+        for name, array in _datasets(handle):
+            crc = zlib.crc32(name.encode(), crc)
+            crc = zlib.crc32(np.ascontiguousarray(array).tobytes(), crc)
+        return crc
     crc = 0
     for name, item in _objects(handle):
         crc = zlib.crc32(name.encode(), crc)
@@ -236,12 +244,12 @@ def inspect(path):
             _refuse(path, "incomplete checkpoint (the write was interrupted); use an earlier one")
         try:
             meta = json.loads(group.attrs["meta"])
-            if meta.get("format") != FORMAT:  # another format may check itself otherwise
+            if meta.get("format") not in READABLE:  # another format may check itself otherwise
                 _refuse(path, f"checkpoint format {meta.get('format')} (tool version "
                               f"{meta.get('version')}); this tool (version {VERSION}) reads "
-                              f"format {FORMAT}")
+                              f"formats {' and '.join(map(str, READABLE))}")
             _check_layers(path, json.loads(handle.attrs["model_config"]))
-            crc = _checksum(handle)
+            crc = _checksum(handle, attributes=meta["format"] >= 2)
             if crc != int(group.attrs["crc32"]):
                 _refuse(path, "checksum mismatch: the file is damaged or was edited; use an "
                               "earlier checkpoint")

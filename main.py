@@ -95,6 +95,7 @@ def check_run_dir(args, run_dir):
     """Training writes RUN/checkpoint.h5 and RUN/log.csv: refuse where that would overwrite a
     run other than the one being resumed (a best file's folder, a fresh start in a used one)."""
     held = [name for name in ("checkpoint.h5", "log.csv") if (run_dir / name).exists()]
+    held += sorted(path.name for path in run_dir.glob("*best.h5"))
     newest = run_dir / "checkpoint.h5"
     resuming = args.load and newest.exists() and newest.samefile(args.load)
     if not held or resuming:
@@ -174,17 +175,6 @@ def quiet_tensorflow():
     tf.get_logger().setLevel("ERROR")
 
 
-def check_video():
-    import video
-    video.check_available()
-
-
-def video_env(env, folder, prefix):
-    """Every episode of `env` recorded as folder/PREFIX-episode-K.mp4 when it ends."""
-    import video
-    return video.EpisodeVideo(env, folder, prefix)
-
-
 def observation_bounds(config, observation_space):
     """The env's observation box for normalize_inputs (None when the setting is off)."""
     if not config.normalize_inputs:
@@ -213,11 +203,12 @@ def build_agent(config, pipeline, total_action, observation_space=None):
                      discount_factor=config.discount_factor, memory_size=config.memory_size,
                      epsilon=config.epsilon, epsilon_decay=config.epsilon_decay, config=config,
                      frame_dtype=pipeline.frame_dtype, seed=config.seed, observation_bounds=bounds)
-    except (ValueError, TypeError) as error:  # Keras refusing the layers these settings make
+    except Exception as error:  # Keras refusing the layers these settings make, or memory
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise UserError(f"network={config.network} cannot be built for states "
-                        f"{pipeline.state_shape} with these settings ({reason}); change "
-                        f"frame_size, frame_stack or the network") from None
+                        f"{pipeline.state_shape} with these settings ({type(error).__name__}: "
+                        f"{reason}); check network, hidden_units, frame_size and frame_stack"
+                        ) from None
 
 
 def load_plugins():
@@ -240,11 +231,16 @@ def restored_agent(args, config, meta, pipeline, total_action, evaluate_only,
     return agent
 
 
-def evaluation_env(config, run_dir, video, prefix="eval"):
+def evaluation_env(config, run_dir, record, prefix="eval"):
+    """The env tests and evaluations play (no early stop unless asked), with every episode
+    recorded to run_dir/videos/PREFIX-episode-K.mp4 when `record`."""
     import environment
-    env, pipeline = environment.make_env(config, render_mode="rgb_array" if video else None,
+    env, pipeline = environment.make_env(config, render_mode="rgb_array" if record else None,
                                          for_eval=True)
-    return (video_env(env, run_dir / "videos", prefix) if video else env), pipeline
+    if record:
+        import video
+        env = video.EpisodeVideo(env, run_dir / "videos", prefix)
+    return env, pipeline
 
 
 def evaluate_checkpoint(args, episodes):
@@ -252,7 +248,8 @@ def evaluate_checkpoint(args, episodes):
     import environment
     config, meta = resolve_config(args)
     if args.video:
-        check_video()
+        import video
+        video.check_available()
     run_dir = writable_run_dir(args, config, training=False) if args.video else None
     env, pipeline = evaluation_env(config, run_dir, args.video, prefix="test")
     try:
@@ -265,7 +262,7 @@ def evaluate_checkpoint(args, episodes):
         agent = restored_agent(args, config, meta, pipeline, total_action, evaluate_only=True,
                                observation_space=env.observation_space)
         import training
-        stop = training.StopFlag().install()
+        stop = training.StopFlag("stopping the test (nothing to save)").install()
         result = training.evaluate(agent, env, pipeline, config, episodes, stop=stop,
                                    seed=config.seed + 1)
     finally:
@@ -289,7 +286,8 @@ def run(args):
     import lanes as lanes_module
     config, meta = resolve_config(args)
     if args.video:
-        check_video()
+        import video
+        video.check_available()
         if not (config.eval_every or config.final_eval_episodes):
             raise UserError("--video records evaluation and final-test episodes, and this run "
                             "has neither; set eval_every=N or final_eval_episodes=N")
@@ -340,6 +338,9 @@ def run(args):
         lanes.close()
         if eval_env is not None:
             eval_env[0].close()  # writes the last recorded evaluation episode
+    if args.video and not (summary["last_eval"] or summary.get("final_eval")):
+        print("--video: nothing recorded (no evaluation or final test was due in this run)",
+              flush=True)
     if args.json:
         print(json.dumps(summary))
     return 0

@@ -27,8 +27,8 @@ LOG_FIELDS = ["episode", "steps", "episode_steps", "score", "epsilon", "loss", "
 class StopFlag:
     """SIGINT/SIGTERM ask the loop to checkpoint and stop; a second signal stops at once."""
 
-    def __init__(self):
-        self.requested = False
+    def __init__(self, doing="saving a checkpoint and stopping"):
+        self.requested, self.doing = False, doing
 
     def install(self):
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -39,7 +39,7 @@ class StopFlag:
         if self.requested:
             raise SecondInterrupt
         self.requested = True
-        print(f"\n{signal.Signals(signum).name}: saving a checkpoint and stopping", flush=True)
+        print(f"\n{signal.Signals(signum).name}: {self.doing}", flush=True)
 
 
 class Run:
@@ -75,10 +75,12 @@ class Run:
         by an atomic rewrite, so a kill at any moment leaves the old log or the new one."""
         path = self.dir / "log.csv"
         rows = plotting.read_log(path) if path.exists() else []
-        kept = [r for r in rows if None not in r.values() and all(r.get(k) for k in LOG_FIELDS)
+        torn = path.exists() and _torn_tail(path)
+        whole = rows[:-1] if torn else rows  # a row cut off mid-write is not kept
+        kept = [r for r in whole if None not in r.values() and all(r.get(k) for k in LOG_FIELDS)
                 and int(r["steps"]) <= step_count]
         self.scores = [float(r["score"]) for r in kept]
-        if not path.exists() or len(kept) < len(rows) or _torn_tail(path):
+        if not path.exists() or len(kept) < len(rows):
             tmp = path.with_name("log.csv.partial")
             try:
                 with open(tmp, "w", newline="") as handle:
@@ -138,26 +140,27 @@ def evaluate(agent, env, pipeline, config, episodes=0, frames=0, stop=None, seed
     no game finished), the episodes played and their scores, and `complete`: False when a stop
     cut the test short, so its figures are not the test's result."""
     scores, used = [], 0
-    stopped = False
-    while (len(scores) < episodes) if episodes else (used < frames):
+
+    def budget_left():
+        return (len(scores) < episodes) if episodes else (used < frames)
+
+    def stopped():
+        return stop is not None and stop.requested
+    while budget_left() and not stopped():
         observation, _ = env.reset(seed=seed if not scores else None)
         state, _ = pipeline.reset(observation)
         score, done = 0.0, False
         used += 1
-        while not done:
+        while not (done or stopped()):
             observation, reward, terminated, truncated, _ = env.step(
                 agent.choose_action(state, testing=True))
             state, _ = pipeline.step(observation)
             score += float(reward)
             used += 1
             done = terminated or truncated
-            stopped = stop is not None and stop.requested
-            if stopped:
-                break
-        if stopped:
-            break
-        scores.append(score)
-    return summarize(scores, complete=not stopped, episodes=episodes, frames=frames)
+        if done:  # a game the stop cut short is not counted
+            scores.append(score)
+    return summarize(scores, complete=not budget_left(), episodes=episodes, frames=frames)
 
 
 def summarize(scores, complete, episodes=0, frames=0):
@@ -203,7 +206,7 @@ def _evaluate_and_keep_best(agent, eval_env, config, run, stop):
     print(f"Evaluating at step {agent.step_count:,}", flush=True)
     result = evaluate(agent, env, pipeline, config, config.eval_episodes, config.eval_frames,
                       stop, config.seed + agent.step_count)
-    if stop.requested:
+    if not result["complete"]:  # cut short by a stop: played again, whole, on resume
         agent.test_rng.bit_generator.state = rng_state
         run.eval_pending = True
         return result
@@ -322,11 +325,12 @@ def _resume_games(agent, lanes, playing, saved):
     return resumed is not None
 
 
-def train(agent, lanes, config, run, **budget):
+def train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=None, seed=None,
+          resume=None):
     """`_train`, with the run's log and TensorBoard writer closed however it ends (a training
     fault included), so no buffered scalar is lost."""
     try:
-        return _train(agent, lanes, config, run, **budget)
+        return _train(agent, lanes, config, run, steps, episodes, eval_env, stop, seed, resume)
     finally:
         run.close()
 
@@ -431,7 +435,8 @@ def _train(agent, lanes, config, run, steps=0, episodes=0, eval_env=None, stop=N
     return {"steps": agent.step_count, "episodes": run.episode, "training_count":
             agent.training_count, "epsilon": agent.epsilon, "checkpoint": str(path),
             "interrupted": stop.requested, "last_eval": last_eval, "best_path": run.best_path,
-            "loop_seconds": loop_seconds}
+            "loop_seconds": loop_seconds,
+            "replay_bytes_per_transition": agent.memory.nbytes / config.memory_size}
 
 
 class SpeedMeter:

@@ -1,10 +1,14 @@
 """Episodes as mp4 files (`--video`), through imageio-ffmpeg (the `video` extra).
 
 `EpisodeVideo` records every episode of the env it wraps: the reset frame and one frame per
-step, written as FOLDER/PREFIX-episode-K.mp4 when the episode ends, so a file never waits for a
-later reset or a close and holds exactly steps + 1 frames.
+step, streamed to the encoder as they come (memory stays flat however long the game), and
+renamed to FOLDER/PREFIX-episode-K.mp4 when the episode ends, so a file never waits for a
+later reset or a close and holds exactly steps + 1 frames. K goes on from the files already
+in the folder: a resumed run or a second test never overwrites a recording. An episode cut
+short (a stop, a close) leaves no file.
 """
 import os
+import re
 from pathlib import Path
 
 import gymnasium as gym
@@ -20,37 +24,62 @@ def check_available():
         raise UserError("--video needs imageio-ffmpeg: pip install -e \".[video]\"") from None
 
 
+def next_number(folder, prefix):
+    """One more than the highest K of the folder's PREFIX-episode-K.mp4 files (0 if none)."""
+    pattern = re.compile(rf"{re.escape(prefix)}-episode-(\d+)\.mp4$")
+    numbers = [int(m.group(1)) for p in Path(folder).glob("*.mp4") if (m := pattern.match(p.name))]
+    return max(numbers, default=-1) + 1
+
+
 class EpisodeVideo(gym.Wrapper):
     def __init__(self, env, folder, prefix):
         super().__init__(env)
         self.folder, self.prefix = Path(folder), prefix
         self.fps = env.metadata.get("render_fps", 30)
-        self.episode, self.frames = 0, []
+        self.writer = self.tmp = None
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.episode = next_number(self.folder, prefix)
 
     def reset(self, **kwargs):
         result = self.env.reset(**kwargs)
-        self.frames = [self.env.render()]
+        self._discard()
+        self._start(self.env.render())
         return result
 
     def step(self, action):
         result = self.env.step(action)
-        self.frames.append(self.env.render())
+        self._send(self.env.render())
         if result[2] or result[3]:
-            self._write()
+            self._finish()
         return result
 
-    def _write(self):
+    def close(self):
+        self._discard()
+        super().close()
+
+    def _start(self, frame):
         import imageio_ffmpeg
-        self.folder.mkdir(parents=True, exist_ok=True)
-        path = self.folder / f"{self.prefix}-episode-{self.episode}.mp4"
-        tmp = path.with_suffix(".partial.mp4")
-        height, width = self.frames[0].shape[:2]
-        writer = imageio_ffmpeg.write_frames(str(tmp), (width, height), fps=self.fps,
-                                             macro_block_size=1, output_params=["-vf",
-                                             "pad=ceil(iw/2)*2:ceil(ih/2)*2"])
-        writer.send(None)  # start the encoder
-        for frame in self.frames:
-            writer.send(np.ascontiguousarray(frame[..., :3], dtype=np.uint8))
-        writer.close()
-        os.replace(tmp, path)
-        self.episode, self.frames = self.episode + 1, []
+        self.tmp = self.folder / f".{self.prefix}-episode-{self.episode}.partial.mp4"
+        height, width = frame.shape[:2]
+        self.writer = imageio_ffmpeg.write_frames(
+            str(self.tmp), (width, height), fps=self.fps, macro_block_size=1,
+            output_params=["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"])  # yuv420p needs even sides
+        self.writer.send(None)  # starts the encoder
+        self._send(frame)
+
+    def _send(self, frame):
+        if self.writer is not None:
+            self.writer.send(np.ascontiguousarray(frame[..., :3], dtype=np.uint8))
+
+    def _finish(self):
+        self.writer.close()
+        os.replace(self.tmp, self.folder / f"{self.prefix}-episode-{self.episode}.mp4")
+        self.writer = self.tmp = None
+        self.episode += 1
+
+    def _discard(self):
+        """An episode that did not end (a stop, a close, a reset mid-game) is not written."""
+        if self.writer is not None:
+            self.writer.close()
+            self.tmp.unlink(missing_ok=True)
+            self.writer = self.tmp = None

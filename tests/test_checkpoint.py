@@ -193,6 +193,13 @@ def test_the_log_rewrite_on_resume_is_atomic(tmp_path, monkeypatch):
     run.open_log(step_count=30)
     run.close()
     assert [r["steps"] for r in csv.DictReader(open(log))] == ["10", "20", "30"]
+    with open(log, "a") as handle:  # a row cut off inside its last field by a kill
+        handle.write("4,40,10,1.0,0.5,0.1,4,1.0,3")
+    run = training.Run(tmp_path)
+    run.open_log(step_count=50)
+    run.close()
+    assert [r["steps"] for r in csv.DictReader(open(log))] == ["10", "20", "30"]
+    assert log.read_text().endswith("\n")
 
 
 def test_truncated_and_foreign_files_are_refused(tmp_path, tiny_config):
@@ -249,6 +256,27 @@ def test_a_checkpoint_of_another_format_is_refused_naming_both_versions(tmp_path
     with h5py.File(path, "a") as handle:
         handle[checkpoint.GROUP].attrs["meta"] = json.dumps({**meta, "format": 99,
                                                              "version": "9.0"})
-    expected = rf"format 99 \(tool version 9\.0\).*\(version {VERSION}\) reads format 2"
+    expected = rf"format 99 \(tool version 9\.0\).*\(version {VERSION}\) reads formats 1 and 2"
     with pytest.raises(UserError, match=expected):
+        checkpoint.inspect(path)
+
+
+def test_a_format_1_checkpoint_still_loads_with_its_array_checksum(tmp_path, tiny_config):
+    agent = trained_agent(tiny_config)
+    path = checkpoint.save(tmp_path / "checkpoint.h5", agent, {"episode": 3}, with_replay=True)
+    with h5py.File(path, "a") as handle:  # as version 1 wrote it: the CRC32 over arrays only
+        group = handle[checkpoint.GROUP]
+        group.attrs["meta"] = json.dumps({**json.loads(group.attrs["meta"]), "format": 1})
+        group.attrs["crc32"] = checkpoint._checksum(handle, attributes=False)
+    meta, settings = checkpoint.inspect(path)
+    assert meta["format"] == 1 and settings == tiny_config
+    fresh = make_agent(tiny_config)
+    assert "restored: 40 transitions" in checkpoint.restore(path, fresh, meta)
+    with h5py.File(path, "a") as handle:  # its arrays are still checked
+        names = []
+        handle["model_weights"].visit(names.append)
+        dataset = next(handle["model_weights"][n] for n in names
+                       if isinstance(handle["model_weights"][n], h5py.Dataset))
+        dataset[...] = dataset[()] + 1.0
+    with pytest.raises(UserError, match="checksum"):
         checkpoint.inspect(path)

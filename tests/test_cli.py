@@ -1,10 +1,11 @@
 """The command line, run as a user runs it: real envs, real files, fresh processes."""
 import csv
 import json
+import time
 
 import pytest
 
-from tests.conftest import run_main
+from tests.conftest import Running, run_main
 
 
 def assert_user_error(result, *fragments):
@@ -78,6 +79,8 @@ def test_cartpole_smoke_writes_checkpoint_log_and_plots(cartpole_run):
         assert (run_dir / name).exists(), name
     summary = json.loads(result.stdout.strip().splitlines()[-1])
     assert summary["steps"] == 1500
+    assert 0 < summary["loop_seconds"] < 60  # the loop alone, timed for the benches
+    assert summary["replay_bytes_per_transition"] == pytest.approx(4 * 4 + 4 + 4 + 3)
     with open(run_dir / "log.csv") as handle:
         rows = list(csv.DictReader(handle))
     assert int(rows[-1]["episode"]) == summary["episodes"] == len(rows)
@@ -155,12 +158,14 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_0(tmp_path):
     assert resumed.returncode == 0, resumed.stderr[-2000:]
 
 
-def test_video_without_its_encoder_is_a_user_error():
-    import importlib.util
-    if importlib.util.find_spec("imageio_ffmpeg") is not None:
-        pytest.skip("imageio-ffmpeg is installed here")
-    assert_user_error(run_main("--config", "cartpole", "--video", "--steps", "10"),
-                      "needs imageio-ffmpeg")
+def test_video_without_its_encoder_is_a_user_error(monkeypatch):
+    import sys
+
+    import video
+    from errors import UserError
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # as if the extra were missing
+    with pytest.raises(UserError, match=r"--video needs imageio-ffmpeg: pip install -e "):
+        video.check_available()
 
 
 def test_a_refused_start_leaves_no_empty_run_folder(tmp_path):
@@ -214,10 +219,15 @@ def test_training_from_a_best_file_never_overwrites_the_run(tmp_path):
     refused = run_main("--load", best, "--steps", "100")
     assert_user_error(refused, "overwrite", f"--load {run_dir / 'checkpoint.h5'}", "--run-dir")
     assert {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()} == saved
-    # a fresh start in the used folder is refused the same way
+    # a fresh start in the used folder is refused the same way, even with only a best file
     assert_user_error(run_main("--config", "cartpole", "--steps", "10", "--run-dir", run_dir),
                       "already holds a run")
     assert {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()} == saved
+    only_best = tmp_path / "only-best"
+    only_best.mkdir()
+    (only_best / best.name).write_bytes(best.read_bytes())
+    assert_user_error(run_main("--config", "cartpole", "--steps", "10", "--run-dir", only_best),
+                      "already holds a run", best.name)
     # going on from the best weights in a new folder is allowed
     branch = tmp_path / "branch"
     result = run_main("--load", best, "--steps", "100", "--run-dir", branch, "--json")
@@ -227,31 +237,16 @@ def test_training_from_a_best_file_never_overwrites_the_run(tmp_path):
     assert {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()} == saved
 
 
-def stopped_evaluation(checkpoint_path, episodes, *extra):
-    """--evaluate with SIGINT sent once the test is under way: (returncode, stdout, stderr)."""
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    from tests.conftest import ROOT
-    process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), "--load",
-                                str(checkpoint_path), "--evaluate", str(episodes), "--json",
-                                *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
-    for line in process.stdout:
-        if line.startswith("resumed "):
-            break
-    time.sleep(1.5)
-    process.send_signal(signal.SIGINT)
-    out, err = process.communicate(timeout=60)
-    return process.returncode, out, err
-
-
 def test_a_stopped_evaluate_says_so_and_is_not_a_result(cartpole_run):
+    import signal
     run_dir, _ = cartpole_run
-    code, out, err = stopped_evaluation(run_dir / "checkpoint.h5", 1_000_000)
+    test = Running("--load", run_dir / "checkpoint.h5", "--evaluate", 1_000_000, "--json")
+    test.wait_for("resumed ")
+    time.sleep(1.5)  # inside the test: CartPole games of about 10 steps
+    test.send(signal.SIGINT)
+    code, out, err = test.finish()
     assert code == 130, err[-2000:]
+    assert "SIGINT: stopping the test (nothing to save)" in out
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["complete"] is False and summary["requested_episodes"] == 1_000_000
     assert 0 < summary["episodes"] < 1_000_000
@@ -262,47 +257,30 @@ def test_a_stopped_evaluate_says_so_and_is_not_a_result(cartpole_run):
 
 def test_a_final_test_stopped_before_its_end_is_never_solved(tmp_path):
     import signal
-    import subprocess
-    import sys
-
-    from tests.conftest import ROOT
     # a 1,000,000-episode final test after 300 steps: SIGINT lands inside it
-    process = subprocess.Popen(
-        [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
-         "--run-dir", str(tmp_path), "--steps", "300", "--json", "--set", "tensorboard=0",
-         "final_eval_episodes=1000000"], stdout=subprocess.PIPE, text=True)
-    for line in process.stdout:
-        if line.startswith("checkpoint: "):
-            break
-    import time
+    run = Running("--config", "cartpole", "--seed", "0", "--run-dir", tmp_path, "--steps", 300,
+                  "--json", "--set", "tensorboard=0", "final_eval_episodes=1000000")
+    run.wait_for("checkpoint: ")
     time.sleep(2)
-    process.send_signal(signal.SIGINT)
-    out, _ = process.communicate(timeout=60)
-    assert process.returncode == 0
+    run.send(signal.SIGINT)
+    code, out, err = run.finish()
+    assert code == 0, err[-2000:]  # the run's checkpoint is saved: a stopped run exits 0
     summary = json.loads(out.strip().splitlines()[-1])
     final = summary["final_eval"]
     assert final["complete"] is False and final["solved"] is False and summary["interrupted"]
-    assert "solved" not in next(line for line in out.splitlines()
-                                if line.startswith("Final evaluation"))
+    line = next(line for line in out.splitlines() if line.startswith("Final evaluation"))
+    assert "not a result" in line and "solved" not in line
 
 
 def test_ctrl_c_during_start_up_says_what_happened(tmp_path):
     import signal
-    import subprocess
-    import sys
-
-    from tests.conftest import ROOT
-    process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), "--config", "cartpole",
-                                "--run-dir", str(tmp_path / "run"), "--steps", "100"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    for line in process.stdout:  # printed just before TensorFlow is imported
-        if line.startswith("replay memory: "):
-            break
-    process.send_signal(signal.SIGINT)
-    out, err = process.communicate(timeout=60)
-    assert process.returncode == 130
-    assert err.strip().splitlines() == ["stopped during start-up (interrupted); nothing was "
-                                        "written"]
+    run = Running("--config", "cartpole", "--run-dir", tmp_path / "run", "--steps", 100)
+    run.wait_for("replay memory: ")  # printed just before TensorFlow is imported
+    run.send(signal.SIGINT)
+    code, _, err = run.finish()
+    assert code == 130 and "Traceback" not in err
+    assert err.strip().splitlines()[-1] == ("stopped during start-up (interrupted); nothing "
+                                            "was written")
     assert not (tmp_path / "run").exists()
 
 
@@ -340,6 +318,14 @@ def test_video_records_every_evaluation_and_final_test_episode(tmp_path):
         frames = sum(1 for _ in reader)
         assert frames == int(score) + 1  # the reset frame, then one per step
         assert meta["size"] == (600, 400) and meta["fps"] == 50
+    # a later test of the same checkpoint numbers on: no recording is overwritten
+    for first in (0, 2):
+        tested = run_main("--load", tmp_path / "checkpoint.h5", "--evaluate", "2", "--video")
+        assert tested.returncode == 0, tested.stderr[-2000:]
+        assert {f"test-episode-{first}.mp4", f"test-episode-{first + 1}.mp4"} <= {
+            p.name for p in videos.glob("test-*.mp4")}
+    assert len(list(videos.glob("*.mp4"))) == len(names) + 4
+    assert not list(videos.glob(".*"))  # no unfinished file left
 
 
 def test_video_with_nothing_to_record_is_a_user_error(tmp_path):

@@ -25,6 +25,31 @@ def test_an_evaluation_that_finished_no_episode_reports_no_score(tmp_path):
     assert "no episode finished" in line and "not a result" in line
 
 
+class StopAtGameOver:
+    """A stop that arrives on the last step of the first game."""
+
+    def __init__(self, env):
+        self.env, self.requested = env, False
+        stepped = env.step
+
+        def step(action):
+            result = stepped(action)
+            self.requested = self.requested or result[2] or result[3]
+            return result
+        env.step = step
+
+
+@pytest.mark.parametrize("episodes, complete", [(1, True), (2, False)])
+def test_a_stop_on_the_last_step_keeps_the_finished_game(tmp_path, episodes, complete):
+    config = preset("cartpole").replace(hidden_units=(8,), seed=0)
+    agent, lanes, _ = training_parts(config, tmp_path)
+    stop = StopAtGameOver(lanes.env)
+    result = training.evaluate(agent, lanes.env, lanes.pipeline, config, episodes=episodes,
+                               stop=stop)
+    lanes.close()
+    assert stop.requested and result["episodes"] == 1 and result["complete"] is complete
+
+
 def test_eval_frames_count_resets_and_steps_as_the_thesis_does(tmp_path):
     """figure 5.43: frame_counter += 1 at each reset and at each env step; whole games."""
     config = preset("cartpole").replace(hidden_units=(8,), seed=0, epsilon_test=0.0)

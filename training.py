@@ -80,7 +80,7 @@ class Run:
         kept = [r for r in whole if None not in r.values() and all(r.get(k) for k in LOG_FIELDS)
                 and int(r["steps"]) <= step_count]
         self.scores = [float(r["score"]) for r in kept]
-        if not path.exists() or len(kept) < len(rows):
+        if not path.exists() or torn or len(kept) < len(rows):
             tmp = path.with_name("log.csv.partial")
             try:
                 with open(tmp, "w", newline="") as handle:

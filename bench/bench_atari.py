@@ -1,12 +1,19 @@
 """Full-loop speed on Ms. Pac-Man (acting + learning), ours beside Stable-Baselines3's DQN.
 
-Both run the thesis's settings: ALE/MsPacman-v5 with frameskip 4 and no sticky actions
-(MsPacmanDeterministic-v4), 84x84 grey, 4 frames, batch 32, a gradient step every 4 env steps
-once 200 transitions are stored, memory 1024, RMSprop 0.00025, gamma 0.99, target sync every 500
-training steps. Epsilon is held at 0.1 so both pay for a forward pass on 90 % of the steps (the
-learning phase). Runs alternate, ours then SB3, `--repeats` times; medians and the ratio are
-printed. SB3 lives in its own virtual environment (bench/.sb3-venv), never a project
-dependency; it is created on first use.
+Both sides run the thesis's settings wherever SB3 allows them (`sb3_settings` says which):
+ALE/MsPacman-v5 with frameskip 4 inside ALE and no sticky actions (MsPacmanDeterministic-v4),
+ALE's grey screen resized to 84x84, 4 stacked frames, no no-op starts, rewards sign-clipped,
+batch 32, a gradient step every 4 env steps once 200 transitions are stored, memory 1024,
+RMSprop 0.00025 with Keras's constants (rho 0.9, eps 1e-7), no gradient clipping, gamma 0.99,
+the target synced every 500 training steps (2,000 env steps). Epsilon is held at 0.1 so both
+pay for a forward pass on 90 % of the steps (the learning phase). What SB3 does not let us set
+(its Huber loss, its random actions before learning starts) is measured on our side and printed
+with its cost.
+
+Two timers for each side: the learning loop alone (SB3's `model.learn`; our `train`'s loop,
+after the compiled functions are traced, before the final checkpoint and plots), and the whole
+process as a user waits for it (start-up, imports, building, the loop, saving the model).
+Runs alternate, `--repeats` times; medians and ratios are printed.
 
     python bench/bench_atari.py --steps 3000 --repeats 3
 """
@@ -14,71 +21,113 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
-import time
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
-from sb3 import ensure_sb3, run_sb3  # noqa: E402
+from sb3 import ensure_sb3, timed_process  # noqa: E402
+
+HELD_EPSILON = 0.1
+OURS_SETTINGS = [f"epsilon={HELD_EPSILON}", f"epsilon_min={HELD_EPSILON}", "eval_every=0",
+                 "plot_every=0", "tensorboard=0", "checkpoint_every=1000000000", "save_replay=0"]
+
+
+def sb3_settings():
+    """SB3 DQN's keyword arguments, from the thesis preset: what SB3 receives."""
+    from config import preset
+    c = preset("thesis")
+    return {
+        "learning_rate": c.learning_rate, "buffer_size": c.memory_size,
+        "learning_starts": c.learn_start, "batch_size": c.batch_size,
+        "gamma": c.discount_factor, "train_freq": c.train_every,
+        "gradient_steps": c.gradient_steps,
+        "target_update_interval": c.target_update_every * c.train_every,  # SB3 counts env steps
+        "exploration_initial_eps": HELD_EPSILON, "exploration_final_eps": HELD_EPSILON,
+        "max_grad_norm": 1e30,  # the thesis clips no gradient (SB3's default is 10)
+        "policy_kwargs": {"normalize_images": True, "optimizer_class": "RMSprop",
+                          "optimizer_kwargs": {"alpha": 0.9, "eps": 1e-7}},  # Keras's RMSprop
+        "clip_rewards": c.clip_rewards, "frame_stack": c.frame_stack, "frame_size": c.frame_size,
+    }
+
 
 SB3_CODE = r"""
-import json, sys, time
+import json, sys, tempfile, time
 import gymnasium as gym, ale_py, numpy as np, torch
-from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
+from gymnasium.wrappers import FrameStackObservation, ResizeObservation, TransformReward
 from stable_baselines3 import DQN
+from stable_baselines3.common.buffers import ReplayBuffer
 gym.register_envs(ale_py)
-steps = int(sys.argv[1])
-env = gym.make("ALE/MsPacman-v5", frameskip=1, repeat_action_probability=0.0)
-env = FrameStackObservation(AtariPreprocessing(env, frame_skip=4, screen_size=84), 4)
-model = DQN("CnnPolicy", env, learning_rate=0.00025, buffer_size=1024, learning_starts=200,
-            batch_size=32, gamma=0.99, train_freq=4, gradient_steps=1,
-            target_update_interval=2000, exploration_initial_eps=0.1,
-            exploration_final_eps=0.1, seed=0, verbose=0,
-            policy_kwargs={"normalize_images": True, "optimizer_class": torch.optim.RMSprop})
+steps, settings = int(sys.argv[1]), json.loads(sys.argv[2])
+clip, stack, size = (settings.pop(k) for k in ("clip_rewards", "frame_stack", "frame_size"))
+settings["policy_kwargs"]["optimizer_class"] = getattr(torch.optim,
+                                                       settings["policy_kwargs"]["optimizer_class"])
+# ALE frameskip 4, no sticky actions, ALE's own grey screen: the emulator work ours does
+env = gym.make("ALE/MsPacman-v5", frameskip=4, repeat_action_probability=0.0, obs_type="grayscale")
+env = ResizeObservation(env, (size, size))
+if clip:
+    env = TransformReward(env, lambda r: float(np.sign(r)))
+env = FrameStackObservation(env, stack)
+model = DQN("CnnPolicy", env, seed=0, verbose=0, **settings)
 start = time.perf_counter()
 model.learn(total_timesteps=steps)
-wall = time.perf_counter() - start
-buf = model.replay_buffer
-arrays = [buf.observations, buf.actions, buf.rewards, buf.dones, buf.timeouts]
-if getattr(buf, "next_observations", None) is not None:
-    arrays.append(buf.next_observations)
-print(json.dumps({"steps_per_s": steps / wall, "wall": wall,
-                  "bytes_per_transition": sum(a.nbytes for a in arrays) / buf.buffer_size,
-                  "torch": torch.__version__}))
+loop = time.perf_counter() - start
+model.save(tempfile.mkdtemp() + "/model")
+
+def per_transition(buffer):
+    arrays = [buffer.observations, buffer.actions, buffer.rewards, buffer.dones, buffer.timeouts]
+    if getattr(buffer, "next_observations", None) is not None:
+        arrays.append(buffer.next_observations)
+    return sum(a.nbytes for a in arrays) / buffer.buffer_size
+
+compact = ReplayBuffer(settings["buffer_size"], env.observation_space, env.action_space,
+                       optimize_memory_usage=True, handle_timeout_termination=False)
+print(json.dumps({"loop": loop, "bytes": per_transition(model.replay_buffer),
+                  "bytes_optimized": per_transition(compact), "torch": torch.__version__}))
 """
 
-
-def ours(steps, precision):
-    """One in-process run of the project's training loop; returns steps/s and bytes/transition."""
-    code = f"""
+FORWARD_CODE = r"""
 import json, sys, time
-sys.path.insert(0, {str(ROOT)!r})
-import main, lanes, training
-args = main.parse_args(["--steps", "{steps}", "--seed", "0", "--set", "epsilon=0.1",
-                        "epsilon_min=0.1", "eval_every=0", "plot_every=0", "tensorboard=0",
-                        "checkpoint_every=1000000000", "save_replay=0", "precision={precision}"])
-config, _ = main.resolve_config(args)
-lanes = lanes.Lanes(config)
-agent = main.build_agent(config, lanes.pipeline, lanes.action_space.n)
-import tempfile
-run = training.Run(tempfile.mkdtemp())
+sys.path.insert(0, sys.argv[1])
+import numpy as np, main
+from config import preset
+from preprocessing import FramePipeline
+config = preset("thesis").replace(seed=0)
+pipeline = FramePipeline(None, 4, (84, 84), np.uint8)
+agent = main.build_agent(config, pipeline, 9)
+state = np.zeros((4, 84, 84), np.uint8)
+for _ in range(20):
+    agent.max_q(state)
 start = time.perf_counter()
-training.train(agent, lanes, config, run, steps={steps})
-wall = time.perf_counter() - start
-print(json.dumps({{"steps_per_s": {steps} / wall, "wall": wall,
-                  "bytes_per_transition": agent.memory.nbytes / agent.memory.capacity}}))
+for _ in range(500):
+    agent.max_q(state)
+print(json.dumps({"forward": (time.perf_counter() - start) / 500}))
 """
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
-    if out.returncode:
-        sys.exit(out.stderr[-3000:])
-    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def ours(steps, extra):
+    """`python main.py` as a user runs it, the thesis preset with the bench's settings."""
+    with tempfile.TemporaryDirectory() as folder:
+        summary, whole = timed_process(
+            [sys.executable, str(ROOT / "main.py"), "--steps", str(steps), "--seed", "0",
+             "--run-dir", folder + "/run", "--json", "--set", *OURS_SETTINGS, *extra])
+    return {"loop": summary["loop_seconds"], "whole": whole,
+            "bytes": summary["replay_bytes_per_transition"]}
 
 
 def sb3(python, steps):
-    return run_sb3(python, SB3_CODE, steps)
+    result, whole = timed_process([str(python), "-c", SB3_CODE, str(steps),
+                                   json.dumps(sb3_settings())])
+    return {**result, "whole": whole}
+
+
+VARIANTS = {  # name: extra --set values
+    "ours, float32": [],
+    "ours, mixed_bfloat16": ["precision=mixed_bfloat16"],
+    "ours, float32, Huber loss (SB3's)": ["loss=huber"],
+}
 
 
 def main():
@@ -86,29 +135,50 @@ def main():
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-sb3", action="store_true")
-    parser.add_argument("--precisions", default="float32,mixed_bfloat16")
     args = parser.parse_args()
     python = None if args.no_sb3 else ensure_sb3()
-    results = {p: [] for p in args.precisions.split(",")}
-    results["sb3"] = []
+    results = {name: [] for name in [*VARIANTS, "sb3"]}
     for repeat in range(args.repeats):
-        for precision in args.precisions.split(","):
-            results[precision].append(ours(args.steps, precision))
+        for name, extra in VARIANTS.items():
+            results[name].append(ours(args.steps, extra))
         if python:
             results["sb3"].append(sb3(python, args.steps))
-        print(f"repeat {repeat + 1}: " + ", ".join(
-            f"{k} {v[-1]['steps_per_s']:.1f}" for k, v in results.items() if v), flush=True)
-    base = statistics.median(r["steps_per_s"] for r in results["sb3"]) if results["sb3"] else None
-    print(f"\nMs. Pac-Man, thesis settings, {args.steps} steps, epsilon 0.1, "
+        print(f"repeat {repeat + 1}: " + json.dumps({k: v[-1] for k, v in results.items() if v}),
+              flush=True)
+    forward = timed_process([sys.executable, "-c", FORWARD_CODE, str(ROOT)])[0]["forward"]
+
+    def median(name, key):
+        return statistics.median(r[key] for r in results[name]) if results[name] else None
+    base_loop, base_whole = median("sb3", "loop"), median("sb3", "whole")
+    print(f"\nMs. Pac-Man, thesis settings, {args.steps} env steps, epsilon {HELD_EPSILON}, "
           f"median of {args.repeats} ({os.cpu_count()} CPUs)")
-    print(f"{'loop':<24}{'steps/s':>10}{'ratio vs SB3':>14}{'replay B/transition':>22}")
-    for name, runs in results.items():
-        if not runs:
+    print("| loop | learning loop steps/s | vs SB3 | whole process (s) | vs SB3 |")
+    print("|---|---|---|---|---|")
+    for name in results:
+        if not results[name]:
             continue
-        rate = statistics.median(r["steps_per_s"] for r in runs)
-        label = "Stable-Baselines3 DQN" if name == "sb3" else f"ours ({name})"
-        ratio = f"{rate / base:.2f}x" if base else "-"
-        print(f"{label:<24}{rate:>10.1f}{ratio:>14}{runs[0]['bytes_per_transition']:>22,.0f}")
+        loop, whole = median(name, "loop"), median(name, "whole")
+        label = "Stable-Baselines3 DQN" if name == "sb3" else name
+        ratios = ((f"{base_loop / loop:.2f}x", f"{base_whole / whole:.2f}x") if base_loop
+                  else ("-", "-"))
+        print(f"| {label} | {args.steps / loop:.1f} | {ratios[0]} | {whole:.1f} | {ratios[1]} |")
+    ours_bytes = results["ours, float32"][0]["bytes"]
+    print(f"\nreplay bytes per transition: ours {ours_bytes:,.0f}", end="")
+    if results["sb3"]:
+        sb3_bytes, optimized = results["sb3"][0]["bytes"], results["sb3"][0]["bytes_optimized"]
+        print(f"; SB3 default {sb3_bytes:,.0f} ({sb3_bytes / ours_bytes:.1f}x ours); SB3 "
+              f"optimize_memory_usage=True {optimized:,.0f} ({optimized / ours_bytes:.1f}x ours)")
+    print("\nwhat still differs, and its cost (measured on our side):")
+    huber, mse = median("ours, float32, Huber loss (SB3's)", "loop"), median("ours, float32", "loop")
+    print(f"- loss: SB3 always uses Huber, the thesis MSE: our loop with Huber takes "
+          f"{100 * (huber / mse - 1):+.1f} % of the MSE loop's time")
+    learn_start = sb3_settings()["learning_starts"]
+    cost = learn_start * (1 - HELD_EPSILON) * forward
+    print(f"- SB3 acts at random for its first {learn_start} steps; ours pays a forward pass on "
+          f"{1 - HELD_EPSILON:.0%} of them: {learn_start * (1 - HELD_EPSILON):.0f} x "
+          f"{1e3 * forward:.2f} ms = {cost:.2f} s of our loop ({100 * cost / mse:.1f} %)")
+    print("- frames: ours crops Ms. Pac-Man's score bar before a PIL bilinear resize; SB3 resizes "
+          "the whole grey screen with OpenCV (INTER_AREA)")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,9 @@
 
 Both train with rl-baselines3-zoo's DQN settings (the `*_zoo` presets) on the same env, seed and
 step budget, with no evaluation during training; then each plays 100 test episodes with epsilon
-0. Printed: training steps/s, wall time, the test's mean ± std, and our speed over SB3's.
+0 and saves its model. Two timers: the learning loop alone (SB3's `model.learn`, our `train`'s
+loop) and the whole process as a user waits for it (start-up, imports, the loop, the test, the
+save). Printed: steps/s, wall times, the test's mean ± std, and the ratios to SB3.
 The assignment preset (`mountain_car`, the 2-32-32-3 network) runs beside them with its own
 settings. Medians over `--repeats`; runs alternate ours / SB3.
 
@@ -12,13 +14,13 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from sb3 import ensure_sb3, run_sb3  # noqa: E402
+from sb3 import ensure_sb3, timed_process  # noqa: E402
 
 CASES = {  # name: (our preset, SB3 env id); SB3 takes the zoo block from our preset's values
     "cartpole": ("cartpole_zoo", "CartPole-v1"),
@@ -26,28 +28,11 @@ CASES = {  # name: (our preset, SB3 env id); SB3 takes the zoo block from our pr
     "assignment": ("mountain_car", None),
 }
 
-OURS = r"""
-import json, sys, tempfile, time
-sys.path.insert(0, sys.argv[1])
-import main, lanes, training
-args = main.parse_args(["--config", sys.argv[2], "--seed", sys.argv[3], "--set", "eval_every=0",
-                        "plot_every=0", "save_replay=0", "checkpoint_every=1000000000"])
-main.load_plugins()
-config, _ = main.resolve_config(args)
-lane = lanes.Lanes(config)
-agent = main.build_agent(config, lane.pipeline, lane.action_space.n, lane.observation_space)
-run = training.Run(tempfile.mkdtemp())
-start = time.perf_counter()
-training.train(agent, lane, config, run)
-wall = time.perf_counter() - start
-env, pipeline = main.evaluation_env(config, None, False)
-result = training.evaluate(agent, env, pipeline, config, 100, seed=10_000)
-print(json.dumps({"steps_per_s": config.max_steps / wall, "wall": wall, "mean": result["mean"],
-                  "std": result["std"]}))
-"""
+OURS_SETTINGS = ["eval_every=0", "plot_every=0", "save_replay=0", "checkpoint_every=1000000000",
+                 "final_eval_episodes=100", "tensorboard=0"]
 
 SB3 = r"""
-import json, sys, time
+import json, sys, tempfile, time
 import gymnasium as gym, numpy as np, torch
 from stable_baselines3 import DQN
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -57,10 +42,11 @@ model = DQN("MlpPolicy", gym.make(env_id), seed=seed, verbose=0,
             policy_kwargs={"net_arch": [256, 256]}, **zoo)
 start = time.perf_counter()
 model.learn(total_timesteps=steps)
-wall = time.perf_counter() - start
+loop = time.perf_counter() - start
 mean, std = evaluate_policy(model, gym.make(env_id), n_eval_episodes=100, deterministic=True)
-print(json.dumps({"steps_per_s": steps / wall, "wall": wall, "mean": float(mean),
-                  "std": float(std), "torch": torch.__version__}))
+model.save(tempfile.mkdtemp() + "/model")
+print(json.dumps({"loop": loop, "mean": float(mean), "std": float(std),
+                  "torch": torch.__version__}))
 """
 
 
@@ -78,11 +64,20 @@ def zoo_block(preset_name):
 
 
 def ours(preset_name, seed):
-    out = subprocess.run([sys.executable, "-c", OURS, str(ROOT), preset_name, str(seed)],
-                         capture_output=True, text=True, cwd=ROOT)
-    if out.returncode:
-        sys.exit(out.stderr[-3000:])
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    """`python main.py --config PRESET` as a user runs it: training, then the 100-episode test."""
+    from config import PRESETS
+    with tempfile.TemporaryDirectory() as folder:
+        summary, whole = timed_process(
+            [sys.executable, str(ROOT / "main.py"), "--config", preset_name, "--seed", str(seed),
+             "--run-dir", folder + "/run", "--json", "--set", *OURS_SETTINGS])
+    test = summary["final_eval"]
+    return {"steps": PRESETS[preset_name].max_steps, "loop": summary["loop_seconds"],
+            "whole": whole, "mean": test["mean"], "std": test["std"]}
+
+
+def sb3(python, env_id, seed, block):
+    result, whole = timed_process([str(python), "-c", SB3, env_id, str(seed), json.dumps(block)])
+    return {**result, "steps": block["n_timesteps"], "whole": whole}
 
 
 def main():
@@ -101,26 +96,30 @@ def main():
         for repeat in range(args.repeats):
             runs["ours"].append(ours(preset_name, args.seed))
             if python and sb3_env:
-                block = json.dumps(zoo_block(preset_name))
-                runs["sb3"].append(run_sb3(python, SB3,
-                                           sb3_env, args.seed, block))
+                runs["sb3"].append(sb3(python, sb3_env, args.seed, zoo_block(preset_name)))
             print(f"{name} repeat {repeat + 1}: " + json.dumps(
                 {k: v[-1] for k, v in runs.items() if v}), flush=True)
         rows.append((name, preset_name, runs))
     print(f"\nseed {args.seed}, median of {args.repeats} ({os.cpu_count()} CPUs); "
           f"test: 100 episodes, epsilon 0")
-    print(f"{'case':<14}{'loop':<24}{'steps/s':>9}{'wall s':>9}{'vs SB3':>9}   test of each repeat")
+    print("| case | loop | steps/s (learning loop) | vs SB3 | whole process (s) | vs SB3 | "
+          "test of each repeat |")
+    print("|---|---|---|---|---|---|---|")
     for name, preset_name, runs in rows:
-        base = statistics.median(r["steps_per_s"] for r in runs["sb3"]) if runs["sb3"] else None
+        def median(loop, key):
+            return statistics.median(r[key] for r in runs[loop]) if runs[loop] else None
+        base_loop, base_whole = median("sb3", "loop"), median("sb3", "whole")
         for loop, results in runs.items():
             if not results:
                 continue
-            rate = statistics.median(r["steps_per_s"] for r in results)
-            wall = statistics.median(r["wall"] for r in results)
+            rate = results[0]["steps"] / median(loop, "loop")
+            whole = median(loop, "whole")
             test = " / ".join(f"{r['mean']:.1f} ± {r['std']:.1f}" for r in results)
             label = f"ours ({preset_name})" if loop == "ours" else "SB3 DQN"
-            ratio = f"{rate / base:.2f}x" if base and loop == "ours" else ""
-            print(f"{name:<14}{label:<24}{rate:>9.0f}{wall:>9.1f}{ratio:>9}   {test}")
+            ratios = ((f"{base_loop / median(loop, 'loop'):.2f}x", f"{base_whole / whole:.2f}x")
+                      if base_loop and loop == "ours" else ("", ""))
+            print(f"| {name} | {label} | {rate:,.0f} | {ratios[0]} | {whole:.1f} | {ratios[1]} | "
+                  f"{test} |")
 
 
 if __name__ == "__main__":

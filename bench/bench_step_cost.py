@@ -1,9 +1,9 @@
 """The work of one training step early and late in a run, timed alternately in one process, so
 the machine's drift (often more than 5 % within minutes here) cancels out: the thesis preset
 trained `--early` steps (the replay memory full), then resumed to `--late` steps; both
-checkpoints loaded with their replay memories; `learn()` and acting + env stepping (both at
-the early epsilon: a lower one legitimately adds forward passes) timed in rounds that
-alternate which goes first. The model built first in a process runs ~5 % faster here, so the
+checkpoints loaded with their replay memories; `learn()` and acting + env stepping (at
+epsilon 0, so every step pays for the forward pass that is being compared) timed in rounds
+that alternate which goes first. The model built first in a process runs ~5 % faster here, so the
 timing runs twice, in two processes that build them in opposite orders, and the ratio is the
 geometric mean of the two. Equal figures mean the run itself does not slow down.
 
@@ -54,8 +54,9 @@ def learn_seconds(subject, times=50):
 
 
 def act_seconds(subject, times=1000):
-    """choose_action (training's epsilon) + env step + preprocessing, per step."""
+    """choose_action (epsilon 0: a forward pass every step) + env step + preprocessing."""
     agent, env, pipeline = subject
+    agent.epsilon = 0.0  # greedy: the network's forward pass on every step
     start = time.perf_counter()
     for _ in range(times):
         observation, _, terminated, truncated, _ = env.step(agent.choose_action(pipeline.state))
@@ -68,13 +69,12 @@ def act_seconds(subject, times=1000):
 
 
 def timed(early, late, rounds, late_first):
-    """{path: {"learn": s, "act": s}} medians, both acting at the early checkpoint's epsilon."""
+    """{path: {"learn": s, "act": s}} medians, both acting greedily (epsilon 0)."""
     __import__("main").quiet_tensorflow()
     first, second = (late, early) if late_first else (early, late)
     subjects = {first: loaded(first)}
     subjects[second] = loaded(second)
     for subject in subjects.values():
-        subject[0].epsilon = subjects[early][0].epsilon
         learn_seconds(subject, 5), act_seconds(subject, 20)  # warm-up: traces and caches
     timings = {path: {"learn": [], "act": []} for path in subjects}
     for round_ in range(rounds):

@@ -4,6 +4,7 @@ disk), then SB3."""
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 VENV = Path(__file__).resolve().parent / ".sb3-venv"
@@ -20,10 +21,12 @@ def ensure_sb3():
     return python
 
 
-def run_sb3(python, code, *args):
-    """Run `code` in the SB3 venv; its last stdout line is a JSON object."""
-    out = subprocess.run([str(python), "-c", code, *map(str, args)], capture_output=True,
-                         text=True, cwd="/tmp")
+def timed_process(command, cwd="/tmp"):
+    """Run `command`; (its last stdout line as JSON, the process's whole wall time: start-up,
+    imports and exit included, what a user waits for). `cwd` keeps the project off the path."""
+    start = time.perf_counter()
+    out = subprocess.run(command, capture_output=True, text=True, cwd=cwd)
+    whole = time.perf_counter() - start
     if out.returncode:
         sys.exit(out.stderr[-3000:])
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return json.loads(out.stdout.strip().splitlines()[-1]), whole

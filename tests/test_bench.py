@@ -1,0 +1,86 @@
+"""What the benches hand to Stable-Baselines3: the peer must receive the settings the README
+says it runs with, read from our presets, not copied."""
+import sys
+
+import pytest
+
+from tests.conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "bench"))
+import bench_atari  # noqa: E402
+import bench_classic  # noqa: E402
+
+# rl-baselines3-zoo, hyperparams/dqn.yml, as published
+ZOO = {
+    "cartpole_zoo": dict(n_timesteps=50_000, learning_rate=2.3e-3, batch_size=64,
+                         buffer_size=100_000, learning_starts=1_000, gamma=0.99,
+                         target_update_interval=10, train_freq=256, gradient_steps=128,
+                         exploration_fraction=0.16, exploration_final_eps=0.04),
+    "mountain_car_zoo": dict(n_timesteps=120_000, learning_rate=4e-3, batch_size=128,
+                             buffer_size=10_000, learning_starts=1_000, gamma=0.98,
+                             target_update_interval=600, train_freq=16, gradient_steps=8,
+                             exploration_fraction=0.2, exploration_final_eps=0.07),
+    "lunar_lander_zoo": dict(n_timesteps=100_000, learning_rate=6.3e-4, batch_size=128,
+                             buffer_size=50_000, learning_starts=0, gamma=0.99,
+                             target_update_interval=250, train_freq=4, gradient_steps=-1,
+                             exploration_fraction=0.12, exploration_final_eps=0.1),
+}
+
+
+@pytest.mark.parametrize("name", sorted(ZOO))
+def test_sb3_receives_the_zoo_block(name):
+    assert bench_classic.zoo_block(name) == pytest.approx(ZOO[name])
+
+
+def test_sb3_receives_the_thesis_settings_on_ms_pacman():
+    settings = bench_atari.sb3_settings()
+    assert {k: settings[k] for k in ("learning_rate", "buffer_size", "learning_starts",
+                                     "batch_size", "gamma", "train_freq", "gradient_steps",
+                                     "target_update_interval")} == {
+        "learning_rate": 0.00025, "buffer_size": 1024, "learning_starts": 200, "batch_size": 32,
+        "gamma": 0.99, "train_freq": 4, "gradient_steps": 1,
+        "target_update_interval": 2000}  # 500 training steps of one per 4 env steps
+    assert settings["max_grad_norm"] >= 1e30  # the thesis clips no gradient
+    assert settings["policy_kwargs"]["optimizer_class"] == "RMSprop"
+    assert settings["policy_kwargs"]["optimizer_kwargs"] == {"alpha": 0.9, "eps": 1e-7}
+    assert (settings["clip_rewards"], settings["frame_stack"], settings["frame_size"]) == (
+        True, 4, 84)
+    assert settings["exploration_initial_eps"] == settings["exploration_final_eps"] == 0.1
+
+
+def test_the_car_racing_loop_runs_the_presets_own_memory(tmp_path):
+    import bench_car_racing
+    command = bench_car_racing.loop_command(2, 100, 0, tmp_path)
+    assert not any(part.startswith("memory_size=") for part in command)
+    assert command[command.index("--config") + 1] == "car_racing"
+    assert "memory_size=20000" in bench_car_racing.loop_command(2, 100, 0, tmp_path, 20000)
+
+
+def test_the_car_racing_baselines_explore_as_the_preset_does():
+    import numpy as np
+
+    import bench_car_racing
+    from car_racing.car_dqn import gas_weights
+    from config import preset
+    actions = bench_car_racing.preset_actions(30_000)
+    frequencies = np.bincount(actions, minlength=5) / len(actions)
+    assert frequencies == pytest.approx(gas_weights(preset("car_racing"), 5), abs=0.01)
+    assert frequencies[1] > 0.7  # the gas action, 15 times as likely as each other
+
+
+def test_step_cost_times_acting_greedily(tmp_path):
+    """bench_step_cost's act figure: a forward pass on every step, whatever the agent's
+    epsilon was."""
+    import bench_step_cost
+    from config import preset
+    from tests.conftest import training_parts
+    config = preset("cartpole").replace(hidden_units=(8,), seed=0)
+    agent, lanes, _ = training_parts(config, tmp_path)
+    agent.epsilon = 1.0
+    calls = []
+    forward = agent.networks.predict
+    agent.networks.predict = lambda state: calls.append(1) or forward(state)
+    lanes.pipeline.reset(lanes.env.reset(seed=0)[0])
+    bench_step_cost.act_seconds((agent, lanes.env, lanes.pipeline), times=40)
+    lanes.close()
+    assert len(calls) == 40

@@ -207,7 +207,7 @@ def build_agent(config, pipeline, total_action, observation_space=None):
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise UserError(f"network={config.network} cannot be built for states "
                         f"{pipeline.state_shape} with these settings ({type(error).__name__}: "
-                        f"{reason}); check network, hidden_units, frame_size and frame_stack"
+                        f"{reason}); check network, hidden_units, frame_size, frame_stack and memory_size"
                         ) from None
 
 

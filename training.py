@@ -139,7 +139,7 @@ def evaluate(agent, env, pipeline, config, episodes=0, frames=0, stop=None, seed
     env step (an agent step, `frameskip` emulator frames). Returns mean, std, max, min (None when
     no game finished), the episodes played and their scores, and `complete`: False when a stop
     cut the test short, so its figures are not the test's result."""
-    scores, used = [], 0
+    scores, used, cut = [], 0, False
 
     def budget_left():
         return (len(scores) < episodes) if episodes else (used < frames)
@@ -158,9 +158,12 @@ def evaluate(agent, env, pipeline, config, episodes=0, frames=0, stop=None, seed
             score += float(reward)
             used += 1
             done = terminated or truncated
-        if done:  # a game the stop cut short is not counted
+        if done:
             scores.append(score)
-    return summarize(scores, complete=not budget_left(), episodes=episodes, frames=frames)
+        else:  # a game the stop cut short is not counted, and the test is not whole
+            cut = True
+    return summarize(scores, complete=not (cut or budget_left()), episodes=episodes,
+                     frames=frames)
 
 
 def summarize(scores, complete, episodes=0, frames=0):

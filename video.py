@@ -59,7 +59,7 @@ class EpisodeVideo(gym.Wrapper):
 
     def _start(self, frame):
         import imageio_ffmpeg
-        self.tmp = self.folder / f".{self.prefix}-episode-{self.episode}.partial.mp4"
+        self.tmp = self.folder / f".{self.prefix}-{os.getpid()}-{id(self)}.partial.mp4"
         height, width = frame.shape[:2]
         self.writer = imageio_ffmpeg.write_frames(
             str(self.tmp), (width, height), fps=self.fps, macro_block_size=1,
@@ -72,8 +72,17 @@ class EpisodeVideo(gym.Wrapper):
             self.writer.send(np.ascontiguousarray(frame[..., :3], dtype=np.uint8))
 
     def _finish(self):
+        """Link the whole file under the first free number (a link never replaces a file, so
+        two runs recording into one folder cannot overwrite each other), then drop the tmp."""
         self.writer.close()
-        os.replace(self.tmp, self.folder / f"{self.prefix}-episode-{self.episode}.mp4")
+        self.episode = max(self.episode, next_number(self.folder, self.prefix))
+        while True:
+            try:
+                os.link(self.tmp, self.folder / f"{self.prefix}-episode-{self.episode}.mp4")
+                break
+            except FileExistsError:
+                self.episode += 1
+        self.tmp.unlink()
         self.writer = self.tmp = None
         self.episode += 1
 

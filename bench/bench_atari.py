@@ -55,7 +55,7 @@ def sb3_settings():
 
 SB3_CODE = r"""
 import json, sys, tempfile, time
-import gymnasium as gym, ale_py, numpy as np, torch
+import gymnasium as gym, ale_py, numpy as np, torch, stable_baselines3
 from gymnasium.wrappers import FrameStackObservation, ResizeObservation, TransformReward
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
@@ -85,7 +85,8 @@ def per_transition(buffer):
 compact = ReplayBuffer(settings["buffer_size"], env.observation_space, env.action_space,
                        optimize_memory_usage=True, handle_timeout_termination=False)
 print(json.dumps({"loop": loop, "bytes": per_transition(model.replay_buffer),
-                  "bytes_optimized": per_transition(compact), "torch": torch.__version__}))
+                  "bytes_optimized": per_transition(compact), "torch": torch.__version__,
+                  "sb3": stable_baselines3.__version__}))
 """
 
 FORWARD_CODE = r"""

@@ -33,7 +33,7 @@ OURS_SETTINGS = ["eval_every=0", "plot_every=0", "save_replay=0", "checkpoint_ev
 
 SB3 = r"""
 import json, sys, tempfile, time
-import gymnasium as gym, numpy as np, torch
+import gymnasium as gym, numpy as np, torch, stable_baselines3
 from stable_baselines3 import DQN
 from stable_baselines3.common.evaluation import evaluate_policy
 env_id, seed, zoo = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
@@ -46,7 +46,7 @@ loop = time.perf_counter() - start
 mean, std = evaluate_policy(model, gym.make(env_id), n_eval_episodes=100, deterministic=True)
 model.save(tempfile.mkdtemp() + "/model")
 print(json.dumps({"loop": loop, "mean": float(mean), "std": float(std),
-                  "torch": torch.__version__}))
+                  "torch": torch.__version__, "sb3": stable_baselines3.__version__}))
 """
 
 

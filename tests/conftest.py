@@ -83,8 +83,13 @@ class Running:
         self.process.send_signal(signal_number)
 
     def finish(self, timeout=60):
-        """(exit code, all stdout, all stderr) once the process has ended."""
-        self.process.wait(timeout=timeout)
+        """(exit code, all stdout, all stderr) once the process has ended (killed, and the
+        test failed, if it does not end within `timeout`)."""
+        try:
+            self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            pytest.fail(f"the process did not end within {timeout} s")
         for reader in self.readers:
             reader.join(timeout=10)
         return self.process.returncode, "".join(self.out), "".join(self.err)

@@ -39,6 +39,30 @@ class StopAtGameOver:
         env.step = step
 
 
+class StopAfterSteps:
+    """A stop that arrives after `steps` env steps."""
+
+    def __init__(self, env, steps):
+        self.requested, self.left = False, steps
+        stepped = env.step
+
+        def step(action):
+            self.left -= 1
+            self.requested = self.requested or self.left <= 0
+            return stepped(action)
+        env.step = step
+
+
+def test_a_stop_inside_the_last_game_of_a_frame_budget_is_not_a_whole_test(tmp_path):
+    config = preset("cartpole").replace(hidden_units=(8,), seed=0)
+    agent, lanes, _ = training_parts(config, tmp_path)
+    # a budget of 2 frames: the first game runs past it (whole games), and the stop lands there
+    stop = StopAfterSteps(lanes.env, 3)
+    result = training.evaluate(agent, lanes.env, lanes.pipeline, config, frames=2, stop=stop)
+    lanes.close()
+    assert result["episodes"] == 0 and result["complete"] is False
+
+
 @pytest.mark.parametrize("episodes, complete", [(1, True), (2, False)])
 def test_a_stop_on_the_last_step_keeps_the_finished_game(tmp_path, episodes, complete):
     config = preset("cartpole").replace(hidden_units=(8,), seed=0)

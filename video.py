@@ -77,12 +77,19 @@ class EpisodeVideo(gym.Wrapper):
         self.writer.close()
         self.episode = max(self.episode, next_number(self.folder, self.prefix))
         while True:
+            path = self.folder / f"{self.prefix}-episode-{self.episode}.mp4"
             try:
-                os.link(self.tmp, self.folder / f"{self.prefix}-episode-{self.episode}.mp4")
+                os.link(self.tmp, path)
                 break
             except FileExistsError:
                 self.episode += 1
-        self.tmp.unlink()
+            except OSError:  # a file system without hard links: rename, checked just before
+                if path.exists():
+                    self.episode += 1
+                    continue
+                os.replace(self.tmp, path)
+                break
+        self.tmp.unlink(missing_ok=True)
         self.writer = self.tmp = None
         self.episode += 1
 

@@ -363,7 +363,8 @@ def final_evaluation(agent, config, eval_env, summary, stop):
     env, pipeline = eval_env
     result = training.evaluate(agent, env, pipeline, config, config.final_eval_episodes,
                                stop=stop, seed=config.seed + 10_000)
-    threshold = gymnasium.spec(config.env_id).reward_threshold
+    import environment
+    threshold = gymnasium.spec(environment.resolve_env_id(config.env_id)[0]).reward_threshold
     verdict = ""
     if threshold is not None:  # only a whole test is judged
         result["solved"] = result["complete"] and result["mean"] >= threshold

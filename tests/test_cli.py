@@ -351,3 +351,13 @@ def test_resume_with_two_envs_continues_counters_replay_and_log(tmp_path):
     with open(tmp_path / "log.csv") as handle:
         episodes = [int(r["episode"]) for r in csv.DictReader(handle)]
     assert episodes == list(range(1, after["episodes"] + 1))
+
+
+def test_a_final_test_on_the_thesis_alias_id_ends_cleanly(tmp_path):
+    # MsPacmanDeterministic-v4 is an alias: the threshold lookup must use the id it maps to
+    result = run_main("--steps", "100", "--seed", "0", "--run-dir", tmp_path, "--json", "--set",
+                      "eval_every=0", "final_eval_episodes=1", "learn_start=100", "plot_every=0",
+                      timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    final = json.loads(result.stdout.strip().splitlines()[-1])["final_eval"]
+    assert final["complete"] and final["episodes"] == 1 and "solved" not in final

@@ -34,6 +34,16 @@ def trained_agent(config, steps=40):
     return agent
 
 
+def flip_a_weight(path):
+    """Change the first weight array of the saved model by hand (the checksum must notice)."""
+    with h5py.File(path, "a") as handle:
+        names = []
+        handle["model_weights"].visit(names.append)
+        dataset = next(handle["model_weights"][n] for n in names
+                       if isinstance(handle["model_weights"][n], h5py.Dataset))
+        dataset[...] = dataset[()] + 1.0
+
+
 def test_round_trip_restores_everything(tmp_path, tiny_config):
     agent = trained_agent(tiny_config)
     path = checkpoint.save(tmp_path / "checkpoint.h5", agent, {"episode": 4}, with_replay=True)
@@ -222,12 +232,7 @@ def test_truncated_and_foreign_files_are_refused(tmp_path, tiny_config):
 
 def test_flipped_weights_fail_the_checksum(tmp_path, tiny_config):
     path = checkpoint.save(tmp_path / "checkpoint.h5", trained_agent(tiny_config), {})
-    with h5py.File(path, "a") as handle:
-        names = []
-        handle["model_weights"].visit(names.append)
-        dataset = next(handle["model_weights"][n] for n in names
-                       if isinstance(handle["model_weights"][n], h5py.Dataset))
-        dataset[...] = dataset[()] + 1.0
+    flip_a_weight(path)
     with pytest.raises(UserError, match="checksum"):
         checkpoint.inspect(path)
 
@@ -272,11 +277,6 @@ def test_a_format_1_checkpoint_still_loads_with_its_array_checksum(tmp_path, tin
     assert meta["format"] == 1 and settings == tiny_config
     fresh = make_agent(tiny_config)
     assert "restored: 40 transitions" in checkpoint.restore(path, fresh, meta)
-    with h5py.File(path, "a") as handle:  # its arrays are still checked
-        names = []
-        handle["model_weights"].visit(names.append)
-        dataset = next(handle["model_weights"][n] for n in names
-                       if isinstance(handle["model_weights"][n], h5py.Dataset))
-        dataset[...] = dataset[()] + 1.0
+    flip_a_weight(path)  # its arrays are still checked
     with pytest.raises(UserError, match="checksum"):
         checkpoint.inspect(path)

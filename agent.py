@@ -6,55 +6,52 @@ Epsilon is a pure function of the step counter, so a resumed run continues the s
 """
 import numpy as np
 
-import hooks
+from config import Config
 from errors import TrainingError
 from network import DeepQNetwork
 from replay_memory import MultiLaneMemory, ReplayMemory
 
 
 class Agent:
-    def __init__(self, total_action, learning_rate=0.00025, input_dimension=(4, 84, 84),
-                 batch_size=32, discount_factor=0.99, memory_size=1024, epsilon=1.0,
-                 epsilon_decay=9e-7, load_path=None, config=None, frame_dtype=np.uint8,
-                 seed=None, observation_bounds=None):
-        from config import Config
-        config = (config or Config()).replace(
-            learning_rate=learning_rate, batch_size=batch_size, discount_factor=discount_factor,
-            memory_size=memory_size, epsilon=epsilon, epsilon_decay=epsilon_decay)
-        self.config = config
+    def __init__(self, total_action, learning_rate=None, input_dimension=None, batch_size=None,
+                 discount_factor=None, memory_size=None, epsilon=None, epsilon_decay=None,
+                 load_path=None, config=None, frame_dtype=np.uint8, observation_bounds=None,
+                 exploration=None, builders=None):
+        """The thesis's arguments, each defaulting to `config`'s value (the thesis's
+        constants when no config is given). `exploration(config, total_action)` gives the
+        probabilities of the random actions (None: uniform); `builders` are network builders
+        beyond the core's (a report's)."""
+        given = dict(learning_rate=learning_rate, batch_size=batch_size,
+                     discount_factor=discount_factor, memory_size=memory_size, epsilon=epsilon,
+                     epsilon_decay=epsilon_decay)
+        self.config = config = (config or Config()).replace(
+            **{name: value for name, value in given.items() if value is not None})
         self.total_action = int(total_action)
-        self.learning_rate = learning_rate
-        self.input_dimension = tuple(input_dimension)
-        self.discount_factor = discount_factor
-        self.epsilon_start = epsilon
-        self.epsilon = epsilon
-        self.epsilon_decay = epsilon_decay
-        self.load_path = load_path
-        self.batch_size = batch_size
-        self.memory_size = memory_size
-        self.rng = np.random.default_rng(seed)
+        self.input_dimension = tuple(input_dimension or _thesis_dimension(config))
+        self.epsilon = config.epsilon
+        self.rng = np.random.default_rng(config.seed)
         # tests and evaluations draw from their own generator: playing them never changes
         # what training draws next
-        self.test_rng = np.random.default_rng(None if seed is None else seed + 1)
+        self.test_rng = np.random.default_rng(None if config.seed is None else config.seed + 1)
+        self.memory = self._replay_memory(frame_dtype)
+        self.random_weights = exploration(config, self.total_action) if exploration else None
+        self.step_count = 0  # environment steps taken while training
+        self.training_count = 0  # gradient steps taken (the thesis's count of learn())
+        self.networks = DeepQNetwork(self.total_action, input_dimension=self.input_dimension,
+                                     load_path=load_path, config=config,
+                                     input_dtype=np.dtype(frame_dtype).name,
+                                     observation_bounds=observation_bounds, builders=builders)
+
+    def _replay_memory(self, frame_dtype):
+        config = self.config
         stacked = config.frame_stack > 1
         frame_shape = self.input_dimension[1:] if stacked else self.input_dimension
-        n_step = dict(n_step=config.n_step, gamma=discount_factor)
+        shape = dict(n_step=config.n_step, gamma=config.discount_factor)
         if config.num_envs > 1:
-            self.memory = MultiLaneMemory(memory_size, frame_shape, frame_dtype,
-                                          config.frame_stack, self.rng, config.num_envs, **n_step)
-        else:
-            self.memory = ReplayMemory(memory_size, frame_shape, frame_dtype,
-                                       config.frame_stack, self.rng, **n_step)
-        # the exploration hook: probabilities of the random actions (None = uniform)
-        self.random_weights = hooks.EXPLORATION[config.exploration](config, self.total_action)
-        self.step_count = 0  # environment steps taken while training
-        self.training_count = 0  # calls of learn()
-        self.last_loss = float("nan")
-        self.networks = DeepQNetwork(self.total_action, learning_rate=learning_rate,
-                                     input_dimension=self.input_dimension, batch_size=batch_size,
-                                     discount_factor=discount_factor, load_path=load_path,
-                                     config=config, input_dtype=np.dtype(frame_dtype).name,
-                                     observation_bounds=observation_bounds)
+            return MultiLaneMemory(config.memory_size, frame_shape, frame_dtype,
+                                   config.frame_stack, self.rng, config.num_envs, **shape)
+        return ReplayMemory(config.memory_size, frame_shape, frame_dtype, config.frame_stack,
+                            self.rng, **shape)
 
     def _newest_frame(self, state):
         return state[-1] if self.config.frame_stack > 1 else state
@@ -109,13 +106,17 @@ class Agent:
         return int(best[0] if best.size == 1 else (rng or self.rng).choice(best))
 
     def epsilon_at(self, steps):
-        return max(self.config.epsilon_min, self.epsilon_start - self.epsilon_decay * steps)
+        return max(self.config.epsilon_min, self.config.epsilon - self.config.epsilon_decay * steps)
 
     def update_epsilon(self):
-        """One step of the thesis's linear decay to its floor, derived from the step count;
-        the target syncs here when its interval counts env steps (as SB3's does)."""
-        self.step_count += 1
+        """The thesis's linear decay to its floor, as a function of the step count."""
         self.epsilon = self.epsilon_at(self.step_count)
+
+    def count_step(self):
+        """The step clock: one more env step taken while training. Epsilon follows it, and the
+        target network syncs on it when target_update_unit counts env steps (as SB3's does)."""
+        self.step_count += 1
+        self.update_epsilon()
         if self._syncs_on("env_steps") and self.step_count % self.config.target_update_every == 0:
             self.networks.sync_if_changed()
 
@@ -127,33 +128,29 @@ class Agent:
     def _syncs_on(self, unit):
         return self.config.target_network and self.config.target_update_unit == unit
 
-    def sample_exp_batch(self):
-        return self.memory.sample(self.batch_size)
+    def sample_exp_batch(self, times=1):
+        """`times` minibatches of batch_size transitions, drawn together (one vectorised draw)."""
+        return self.memory.sample(times * self.config.batch_size)
 
-    def learn(self):
-        """One training step on a sampled minibatch; syncs the target network on schedule."""
-        return float(self.learn_burst(1)[-1])
-
-    def learn_burst(self, steps):
-        """`steps` training steps on fresh minibatches in one compiled call (sampled together,
-        one vectorised draw); returns their losses."""
-        batch = self.memory.sample(steps * self.batch_size)
-        batches = [part.reshape(steps, self.batch_size, *part.shape[1:]) for part in batch]
-        sync = self.config.target_update_every if self._syncs_on("training_steps") else 0
-        losses = self.networks.train_burst(batches, sync, self.training_count)
-        self.training_count += steps
-        self.last_loss = float(losses[-1])
+    def learn(self, times=1):
+        """`times` training steps, each on a fresh minibatch (thesis figure 5.20); returns
+        their losses. The target syncs on schedule when its interval counts training steps."""
+        losses = self.networks.train(self.sample_exp_batch(times), times, self.training_count)
+        self.training_count += times
         return losses
 
     def gradient_steps_due(self):
         """Training steps owed after this env step: gradient_steps every train_every steps
         once learn_start transitions are stored (or the memory is full: episode ends take
         slots too, so a learn_start near memory_size is reached that way)."""
-        stored = len(self.memory) >= max(self.config.learn_start, self.batch_size)
-        if not ((stored or self.memory.full) and self.step_count % self.config.train_every == 0):
+        config = self.config
+        stored = len(self.memory) >= max(config.learn_start, config.batch_size)
+        if not ((stored or self.memory.full) and self.step_count % config.train_every == 0):
             return 0
-        steps = self.config.gradient_steps
-        return self.config.train_every if steps == -1 else steps
+        return config.gradient_steps_each
 
-    def ready_to_learn(self):
-        return self.gradient_steps_due() > 0
+
+def _thesis_dimension(config):
+    """INPUT_DIMS: (frame_stack, frame_size, frame_size), or one frame when not stacked."""
+    frame = (config.frame_size, config.frame_size)
+    return (config.frame_stack, *frame) if config.frame_stack > 1 else frame

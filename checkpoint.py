@@ -3,7 +3,8 @@
 `keras.models.load_model(path, compile=False)` on the file gives the online network alone.
 The group `dqn_agent` in the same file holds the rest: settings, counters, epsilon, target
 weights, optimizer variables, the NumPy RNG state and a CRC32 over every array and attribute
-(format 2; format 1's files, whose CRC32 covers the arrays only, still load). The replay
+(format 3; formats 1 and 2, version 0.1's, still load: their flat settings are read as
+this version's, and format 1's CRC32 covers the arrays only). The replay
 memory goes to a sibling `<name>.replay.npz` (plain arrays, no pickle), paired with its `.h5`
 by a save id.
 
@@ -23,12 +24,13 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from config import VERSION, Config
+import report as reports_module
+from config import VERSION, upgrade_settings
 from errors import UserError
 
 GROUP = "dqn_agent"
-FORMAT = 2  # written; 2: the CRC32 covers every attribute as well as every array
-READABLE = (1, 2)  # 1: the CRC32 covers the arrays only (files written before version 2)
+FORMAT = 3  # written; 3: settings name their report and leave unset values None
+READABLE = (1, 2, 3)  # 2: the CRC32 covers every attribute; 1: the arrays only
 ALLOWED_MODULES = ("keras", "builtins")  # and their submodules (keras.src.layers, ...)
 UNCHECKED_ATTRIBUTES = ("crc32", "complete")
 
@@ -223,9 +225,10 @@ def _check_layers(path, model_config):
     walk(model_config)
 
 
-def inspect(path):
-    """Verify a checkpoint file and return its metadata, settings (a Config) and file path.
-    Every problem is a UserError with a one-line message."""
+def inspect(path, reports=None):
+    """Verify a checkpoint file and return its metadata and settings (the Config of the
+    report they name, found in `reports` as `report.find` finds it). Every problem is a
+    UserError with a one-line message."""
     path = Path(path)
     if not path.exists():
         _refuse(path, "no such checkpoint file; give the path of a checkpoint.h5 or *_best.h5")
@@ -247,18 +250,28 @@ def inspect(path):
             if meta.get("format") not in READABLE:  # another format may check itself otherwise
                 _refuse(path, f"checkpoint format {meta.get('format')} (tool version "
                               f"{meta.get('version')}); this tool (version {VERSION}) reads "
-                              f"formats {' and '.join(map(str, READABLE))}")
+                              f"formats {', '.join(map(str, READABLE))}")
             _check_layers(path, json.loads(handle.attrs["model_config"]))
             crc = _checksum(handle, attributes=meta["format"] >= 2)
             if crc != int(group.attrs["crc32"]):
                 _refuse(path, "checksum mismatch: the file is damaged or was edited; use an "
                               "earlier checkpoint")
-            settings = Config.from_json(group.attrs["settings"])
+            settings = _settings(path, group.attrs["settings"], reports)
         except UserError:
             raise
         except Exception as error:  # any damage inside the file
             _refuse(path, f"damaged checkpoint ({type(error).__name__}); use an earlier one")
     return meta, settings
+
+
+def _settings(path, text, reports):
+    """The saved settings as the Config of the report they name (version 0.1's upgraded)."""
+    try:
+        text = upgrade_settings(text)
+        name = json.loads(text)["report"]
+        return reports_module.find(name, reports or {}).config_class.from_json(text)
+    except UserError as error:
+        _refuse(path, str(error))
 
 
 def check_fits(path, meta, input_dimension, total_action, env_id):
@@ -298,7 +311,7 @@ def restore(path, agent, meta, with_replay=True):
             raise UserError(f"{path}: optimizer state does not fit (optimizer setting changed?)")
         for variable, value in zip(networks.optimizer.variables, optimizer_values):
             variable.assign(value)
-        if not networks.config.lr_decay_steps:  # a constant rate: the settings' (--set) wins
+        if networks.config.lr_decay_steps is None:  # a constant rate: the settings' (--set) wins
             networks.optimizer.learning_rate = networks.config.learning_rate
         agent.rng.bit_generator.state = json.loads(group.attrs["rng"])
         if "test_rng" in group.attrs:

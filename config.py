@@ -1,115 +1,184 @@
-"""Settings of a run and the named presets.
+"""Settings of a run and the core's named presets.
 
 Every constant of the thesis (figure 5.21 and chapter 5.4) is a field of `Config`, under the
-thesis's own name where it has one. A preset is a `Config` with some fields changed; the command
-line changes any field with `--set KEY=VALUE`. Nothing here imports TensorFlow.
+thesis's own name where it has one. Each field is one `setting(default, what, limits)` line:
+the one place its default, meaning and limits are written. `None` means "not set" where a
+field is optional (a seed to draw, the game's own crop, ...). A report package extends
+`Config` with its own fields (`car_racing.settings.CarConfig`). Nothing here imports TensorFlow.
 """
 import dataclasses
 import json
 import math
 from dataclasses import dataclass, field, fields
+from typing import ClassVar
 
-import hooks
 from errors import UserError
 
-VERSION = "0.1.0"
+VERSION = "0.2.0"
 
 
-@dataclass
+def setting(default, what, *, kind=None, choices=None, minimum=None, above=None, maximum=None,
+            below=None, optional=False, fixed=False):
+    """A field of a settings class: its default, what it means, its limits (`minimum` <= value,
+    `above` < value, value <= `maximum`, value < `below`, one of `choices`), whether `None` is
+    allowed, and whether it is `fixed` once a checkpoint exists (it shapes the saved network or
+    what it is fed)."""
+    kind = kind or type(default)
+    return field(default=default, metadata=dict(
+        what=what, kind=kind, choices=choices, minimum=minimum, above=above, maximum=maximum,
+        below=below, optional=optional, fixed=fixed))
+
+
+@dataclass(frozen=True)
 class Config:
     """One run's settings. Steps are environment steps (agent decisions) unless a name says
     otherwise; `target_update_every` counts training steps, as the thesis does."""
+    REPORT: ClassVar[str] = "core"  # the report whose pieces build the run (see report.py)
 
-    env_id: str = "MsPacmanDeterministic-v4"  # thesis ENV_ID; an alias of ALE/MsPacman-v5
+    env_id: str = setting("MsPacmanDeterministic-v4", "thesis ENV_ID; an alias of ALE/MsPacman-v5")
     # --- network (DeepQNetwork)
-    network: str = "thesis_cnn"  # thesis_cnn | mlp | car_cnn (car_racing)
-    hidden_units: tuple = (512,)  # dense layers after the convolutions (or of the MLP)
-    dueling: bool = False  # value + advantage - mean(advantage) head
-    initializer: str = "glorot"  # glorot (Keras) | torch: U(+-1/sqrt(fan_in)), kernel and bias
-    learning_rate: float = 0.00025  # thesis ALPHA
-    optimizer: str = "rmsprop"  # rmsprop | adam
-    loss: str = "mse"  # mse | huber
-    grad_clip_norm: float = 0.0  # 0 = off
-    double_dqn: bool = False  # argmax from the online net, value from the target net
-    operator: str = "max"  # max | mellowmax: the operator over next Q-values in the target
-    mellowmax_omega: float = 10.0  # mellowmax: log(mean(exp(omega * q))) / omega
-    target_network: bool = True  # False: targets from the online net (DeepMellow)
-    normalize_inputs: bool = False  # a layer maps the env's observation bounds to [-1, 1]
-    epochs: int = 1  # gradient steps on each sampled batch (thesis table 6.1, case B: 100)
-    precision: str = "float32"  # float32 | mixed_bfloat16
-    jit_compile: bool = False  # XLA for the training burst (faster for MLPs, slower for CNNs)
-    l2_regularization: float = 0.0  # L2 factor on every kernel of the networks that use it
-    dropout: float = 0.0  # dropout rate after the hidden dense layer (car_cnn)
-    lr_decay_rate: float = 1.0  # ExponentialDecay: lr * rate ** (training_step / decay_steps)
-    lr_decay_steps: int = 0  # 0 = a constant learning rate
+    network: str = setting("thesis_cnn", "hidden layers", choices=("thesis_cnn", "mlp"), fixed=True)
+    hidden_units: tuple = setting((512,), "dense layers after the convolutions (or of the MLP)", fixed=True)
+    dueling: bool = setting(False, "value + advantage - mean(advantage) head", fixed=True)
+    initializer: str = setting("glorot", "glorot (Keras) | torch: U(+-1/sqrt(fan_in)), kernel and bias", choices=("glorot", "torch"))
+    learning_rate: float = setting(0.00025, "thesis ALPHA", above=0)
+    optimizer: str = setting("rmsprop", "the thesis's RMSprop, or Adam", choices=("rmsprop", "adam"), fixed=True)
+    loss: str = setting("mse", "the thesis's MSE, or Huber", choices=("mse", "huber"))
+    grad_clip_norm: float = setting(0.0, "global gradient norm clip; 0 = off", minimum=0)
+    double_dqn: bool = setting(False, "argmax from the online net, value from the target net")
+    operator: str = setting("max", "over next Q-values in the target: max | mellowmax", choices=("max", "mellowmax"))
+    mellowmax_omega: float = setting(10.0, "mellowmax: log(mean(exp(omega * q))) / omega", above=0)
+    target_network: bool = setting(True, "False: targets from the online net (DeepMellow)")
+    normalize_inputs: bool = setting(False, "a layer maps the env's observation bounds to [-1, 1]", fixed=True)
+    epochs: int = setting(1, "gradient steps on each sampled batch (thesis table 6.1, case B: 100)", above=0)
+    precision: str = setting("float32", "float32 | mixed_bfloat16", choices=("float32", "mixed_bfloat16"))
+    jit_compile: bool = setting(False, "XLA for the training burst (faster for MLPs, slower for CNNs)")
+    l2_regularization: float = setting(0.0, "L2 factor on the Q head's kernel (and a report network's)", minimum=0)
+    lr_decay_rate: float = setting(1.0, "ExponentialDecay: lr * rate ** (training_step / decay_steps)", above=0)
+    lr_decay_steps: int = setting(None, "decay period in training steps; None = a constant rate", kind=int, above=0, optional=True)
     # --- agent
-    discount_factor: float = 0.99  # thesis GAMMA
-    batch_size: int = 32  # thesis BATCH_SIZE
-    memory_size: int = 1024  # thesis MEMORY_SIZE (transitions)
-    epsilon: float = 1.0  # thesis EPSILON, the starting value
-    epsilon_decay: float = 9e-7  # thesis EPSILON_DECAY, subtracted every step
-    epsilon_min: float = 0.1  # the thesis's floor in update_epsilon
-    epsilon_test: float = 0.05  # choose_action(testing=True)
-    learn_start: int = 200  # memory size before learning starts
-    exploration: str = "uniform"  # how random actions are drawn: uniform | gas (car_racing)
-    train_every: int = 4  # learn every N steps
-    gradient_steps: int = 1  # gradient steps each time it learns; -1 = train_every of them
-    n_step: int = 1  # n-step returns from the replay memory
-    target_update_every: int = 500  # target syncs every N of target_update_unit
-    target_update_unit: str = "training_steps"  # training_steps | env_steps | episodes
+    discount_factor: float = setting(0.99, "thesis GAMMA", minimum=0, maximum=1)
+    batch_size: int = setting(32, "thesis BATCH_SIZE", above=0)
+    memory_size: int = setting(1024, "thesis MEMORY_SIZE (transitions)", above=0)
+    epsilon: float = setting(1.0, "thesis EPSILON, the starting value", minimum=0, maximum=1)
+    epsilon_decay: float = setting(9e-7, "thesis EPSILON_DECAY, subtracted every step", minimum=0)
+    epsilon_min: float = setting(0.1, "the thesis's floor in update_epsilon", minimum=0, maximum=1)
+    epsilon_test: float = setting(0.05, "choose_action(testing=True)", minimum=0, maximum=1)
+    learn_start: int = setting(200, "transitions stored before learning starts", minimum=0)
+    train_every: int = setting(4, "learn every N steps", above=0)
+    gradient_steps: int = setting(1, "gradient steps each time it learns; None = train_every of them", kind=int, above=0, optional=True)
+    n_step: int = setting(1, "n-step returns from the replay memory", above=0)
+    target_update_every: int = setting(500, "the target syncs every N of target_update_unit", above=0)
+    target_update_unit: str = setting("training_steps", "what target_update_every counts", choices=("training_steps", "env_steps", "episodes"))
     # --- environment and preprocessing
-    frame_stack: int = 4  # INPUT_DIMS[0]
-    frame_size: int = 84  # IMG_SIZE
-    crop_top: int = -1  # first kept row of the 210-row frame; -1 = the game's default
-    crop_bottom: int = -1  # row after the last kept one; -1 = the game's default
-    clip_rewards: bool = True  # the thesis clips rewards (sign) before storing them
-    life_loss_terminal: bool = False  # a lost life ends the learning target, not the game
-    watchdog_steps: int = 1000  # restart an episode whose frames stay unchanged this long
-    env_adapter: str = "gym"  # gym | car_racing: what builds the env and its frame pipeline
-    num_envs: int = 1  # envs stepped in parallel processes (Gymnasium AsyncVectorEnv) if > 1
-    action_repeat: int = 1  # env frames per agent step, the action repeated (rewards summed)
-    max_negative_rewards: int = 0  # early stop after N consecutive negative rewards; 0 = off
-    early_stop_grace: int = 0  # agent steps at an episode's start that the early stop ignores
-    early_stop_terminal: bool = True  # an early stop ends the target (else it is a truncation)
-    early_stop_in_eval: bool = False  # evaluations play whole episodes unless this is set
-    reward_increment: float = 0.0  # learn reward + increment * steps into the episode
-    reward_increment_on: str = "positive"  # positive (steps that earned a reward) | all
-    # --- car_racing (report 003)
-    car_actions: int = 5  # the report's action table: 5 (selected) or 12 (all)
-    gas_weight: float = 15.0  # exploration=gas: a gas action's weight, the others' is 1
+    frame_stack: int = setting(4, "INPUT_DIMS[0]", above=0, fixed=True)
+    frame_size: int = setting(84, "IMG_SIZE", above=0, fixed=True)
+    crop_top: int = setting(None, "first kept row of the 210-row frame; None = the game's default", kind=int, minimum=0, optional=True, fixed=True)
+    crop_bottom: int = setting(None, "row after the last kept one; None = the game's default", kind=int, above=0, optional=True, fixed=True)
+    clip_rewards: bool = setting(True, "the thesis clips rewards (sign) before storing them")
+    life_loss_terminal: bool = setting(False, "a lost life ends the learning target, not the game")
+    watchdog_steps: int = setting(1000, "restart an episode whose frames stay unchanged this long; 0 = off", minimum=0)
+    num_envs: int = setting(1, "envs stepped in parallel processes (Gymnasium AsyncVectorEnv) if > 1", above=0)
+    action_repeat: int = setting(1, "env frames per agent step, the action repeated (rewards summed)", above=0)
     # --- schedule
-    max_episodes: int = 50000  # thesis MAX_EPISODE; --steps / --episodes limit one invocation
-    max_steps: int = 0  # the run's total env-step budget (0 = none), resumes included
-    final_eval_episodes: int = 0  # test episodes (epsilon_test) when the budget is spent
-    final_eval_best: bool = False  # play the final test with the best evaluation's weights
-    eval_every: int = 10000  # steps between evaluations; 0 = never
-    eval_episodes: int = 0  # episodes per evaluation; 0 = use eval_frames
-    eval_frames: int = 140000  # the thesis's evaluation budget (figure 5.43)
-    plot_every: int = 100  # episodes between plots; 0 = only at the end
-    best_by: str = "eval"  # eval: [mean]_best.h5 per better evaluation; avg100: best.h5
-    checkpoint_every: int = 10000  # steps between checkpoints
-    save_replay: bool = True  # write the replay memory beside the checkpoint
-    tensorboard: bool = True
-    seed: int = -1  # -1 = draw one and record it
-    deterministic: bool = False  # op determinism (slower): equal runs for equal seeds
+    max_episodes: int = setting(50000, "thesis MAX_EPISODE; --steps / --episodes limit one invocation", above=0)
+    max_steps: int = setting(None, "the run's total env-step budget, resumes included; None = none", kind=int, above=0, optional=True)
+    final_eval_episodes: int = setting(0, "test episodes (epsilon_test) when the budget is spent", minimum=0)
+    final_eval_best: bool = setting(False, "play the final test with the best evaluation's weights")
+    eval_every: int = setting(10000, "steps between evaluations; 0 = never", minimum=0)
+    eval_episodes: int = setting(None, "episodes per evaluation; None = play eval_frames", kind=int, above=0, optional=True)
+    eval_frames: int = setting(140000, "the thesis's evaluation budget (figure 5.43)", kind=int, above=0, optional=True)
+    plot_every: int = setting(100, "episodes between plots; 0 = only at the end", minimum=0)
+    checkpoint_every: int = setting(10000, "steps between checkpoints", above=0)
+    save_replay: bool = setting(True, "write the replay memory beside the checkpoint")
+    tensorboard: bool = setting(True, "scalars under RUN/tensorboard")
+    seed: int = setting(None, "seed of networks, env and exploration; None = draw one and record it", kind=int, optional=True)
+    deterministic: bool = setting(False, "op determinism (slower): equal runs for equal seeds")
 
     def replace(self, **changes):
         return dataclasses.replace(self, **changes)
 
     def to_json(self):
-        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+        return json.dumps({"report": self.REPORT, **dataclasses.asdict(self)}, sort_keys=True)
 
     @classmethod
     def from_json(cls, text):
         data = json.loads(text)
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        report = data.pop("report", "core")
+        if report != cls.REPORT:
+            raise UserError(f"settings of report {report!r}, not {cls.REPORT!r}")
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(data) - set(known))
         if unknown:
             raise UserError(f"checkpoint has settings this version does not know: {', '.join(unknown)}")
-        for name in ("hidden_units",):
-            if name in data:
-                data[name] = tuple(data[name])
-        return validate(cls(**data))
+        for name, value in data.items():
+            if known[name].metadata["kind"] is tuple and value is not None:
+                data[name] = tuple(value)
+        return cls(**data).validate()
+
+    @classmethod
+    def fixed_on_load(cls):
+        """Settings a checkpoint fixes: they shape its network or what it is fed (a
+        Normalization or Dropout layer has no weights, a crop changes the frames)."""
+        return tuple(f.name for f in fields(cls) if f.metadata["fixed"])
+
+    def validate(self):
+        """This config, or a one-line UserError naming the first setting out of its limits."""
+        for item in fields(self):
+            _check_limits(item.name, getattr(self, item.name), item.metadata)
+        self._check_together()
+        return self
+
+    def _check_together(self):
+        """Limits that involve several settings."""
+        if not self.hidden_units or min(self.hidden_units) <= 0:
+            raise UserError(f"hidden_units={self.hidden_units}: give positive sizes, e.g. 256,256")
+        if self.operator == "mellowmax" and self.double_dqn:
+            raise UserError("operator=mellowmax replaces the max that Double DQN splits; "
+                            "set double_dqn=0 or operator=max")
+        per_env = self.memory_size // self.num_envs
+        if per_env <= self.frame_stack:
+            raise UserError(f"memory_size={self.memory_size} leaves {per_env} transitions per "
+                            f"env (num_envs={self.num_envs}), not more than frame_stack="
+                            f"{self.frame_stack}: raise memory_size")
+        if self.learn_start > self.memory_size:
+            raise UserError(f"learn_start={self.learn_start} is larger than memory_size="
+                            f"{self.memory_size}: learning would never start")
+        if self.network == "thesis_cnn" and self.frame_size < THESIS_CNN_MIN_FRAME:
+            raise UserError(f"frame_size={self.frame_size}: the thesis CNN needs frames of at "
+                            f"least {THESIS_CNN_MIN_FRAME}x{THESIS_CNN_MIN_FRAME}")
+        if self.batch_size > self.memory_size:
+            raise UserError(f"batch_size={self.batch_size} is larger than memory_size={self.memory_size}")
+        if self.eval_every and self.eval_episodes is None and self.eval_frames is None:
+            raise UserError("eval_every is set but eval_episodes and eval_frames are both none")
+
+    @property
+    def gradient_steps_each(self):
+        """Gradient steps each time it learns (gradient_steps, or train_every of them)."""
+        return self.train_every if self.gradient_steps is None else self.gradient_steps
+
+
+# The thesis CNN's 8x8/4, 4x4/2 and 3x3/1 convolutions need a frame of at least this size.
+THESIS_CNN_MIN_FRAME = 36
+
+
+def _check_limits(name, value, limits):
+    if value is None:
+        if not limits["optional"]:
+            raise UserError(f"{name}=none: this setting needs a value")
+        return
+    if isinstance(value, float) and not math.isfinite(value):
+        raise UserError(f"{name}={value}: must be a finite number")
+    if limits["choices"] is not None and value not in limits["choices"]:
+        raise UserError(f"{name}={value}: choose one of {', '.join(map(str, limits['choices']))}")
+    for key, fails, words in (("above", lambda v, b: v <= b, "must be greater than"),
+                              ("minimum", lambda v, b: v < b, "must be at least"),
+                              ("maximum", lambda v, b: v > b, "must be at most"),
+                              ("below", lambda v, b: v >= b, "must be below")):
+        bound = limits[key]
+        if bound is not None and fails(value, bound):
+            unset = ", or none" if limits["optional"] else ""
+            raise UserError(f"{name}={value}: {words} {bound:g}{unset}")
 
 
 PRESETS = {
@@ -148,8 +217,8 @@ def _zoo(env_id, steps, learning_rate, batch_size, buffer_size, learning_starts,
     """rl-baselines3-zoo's DQN block (hyperparams/dqn.yml) under this project's names, with
     SB3's DQN defaults: MLP [256, 256] initialised as PyTorch does, Adam, Huber loss, gradient
     norm 10, no Double DQN, the target synced every N env steps, epsilon linear from 1 over a
-    fraction of the budget. The final test plays the best evaluation's weights (the zoo's
-    best_model)."""
+    fraction of the budget. `gradient_steps` None is the zoo's -1 (as many as train_freq).
+    The final test plays the best evaluation's weights (the zoo's best_model)."""
     return _classic(
         env_id=env_id, max_steps=steps, hidden_units=(256, 256), initializer="torch",
         final_eval_best=True, optimizer="adam",
@@ -164,11 +233,9 @@ def _zoo(env_id, steps, learning_rate, batch_size, buffer_size, learning_starts,
 PRESETS.update({
     # Assignment 002: the 2-32-32-3 network (1,251 parameters), policy and target networks
     # with the target synced every N episodes, decaying epsilon, the best weights kept. The
-    # rest is tuned here until it solves MountainCar-v0 (mean >= -110 over 100 episodes) on
-    # seeds 0-2: the zoo's MountainCar block plus 5-step returns, gamma 0.99, a 50k memory and
-    # one gradient step per env step (8 every 8; each was needed for one seed or another), and
-    # the best of 20-episode evaluations every 2,500 steps (played on a separate env, not
-    # counted in the budget).
+    # rest is tuned until it solves MountainCar-v0 (mean >= -110 over 100 episodes) on seeds
+    # 0-2: the zoo's block plus 5-step returns, gamma 0.99, a 50k memory, 8 gradient steps
+    # every 8 env steps, and the best of 20-episode evaluations every 2,500 steps.
     "mountain_car": _classic(
         env_id="MountainCar-v0", max_steps=120_000, hidden_units=(32, 32), double_dqn=True,
         normalize_inputs=True, optimizer="adam", learning_rate=4e-3, loss="huber",
@@ -181,43 +248,15 @@ PRESETS.update({
     "mountain_car_zoo": _zoo("MountainCar-v0", 120_000, 4e-3, 128, 10_000, 1_000, 0.98, 600,
                              16, 8, 0.2, 0.07),
     "lunar_lander_zoo": _zoo("LunarLander-v3", 100_000, 6.3e-4, 128, 50_000, 0, 0.99, 250, 4,
-                             -1, 0.12, 0.1),
-    "acrobot_zoo": _zoo("Acrobot-v1", 100_000, 6.3e-4, 128, 50_000, 0, 0.99, 250, 4, -1, 0.12,
-                        0.1),
+                             None, 0.12, 0.1),
+    "acrobot_zoo": _zoo("Acrobot-v1", 100_000, 6.3e-4, 128, 50_000, 0, 0.99, 250, 4, None,
+                        0.12, 0.1),
 })
 
-CHOICES = {
-    "optimizer": ("rmsprop", "adam"),
-    "loss": ("mse", "huber"),
-    "precision": ("float32", "mixed_bfloat16"),
-    "reward_increment_on": ("positive", "all"),
-    "best_by": ("eval", "avg100"),
-    "operator": ("max", "mellowmax"),
-    "initializer": ("glorot", "torch"),
-    "target_update_unit": ("training_steps", "env_steps", "episodes"),
-}
 
-
-def _registered_choices():
-    """Choices that packages extend through `hooks` (read at validation time)."""
-    return {"network": ("thesis_cnn", "mlp", *hooks.NETWORK_MODULES),
-            "env_adapter": ("gym", *hooks.ENV_ADAPTERS),
-            "exploration": tuple(hooks.EXPLORATION)}
-
-
-POSITIVE = ("learning_rate", "batch_size", "memory_size", "train_every", "target_update_every",
-            "frame_stack", "frame_size", "epochs", "checkpoint_every", "max_episodes", "num_envs",
-            "action_repeat", "lr_decay_rate", "n_step", "mellowmax_omega")
-NON_NEGATIVE = ("max_steps", "final_eval_episodes", "epsilon_decay", "learn_start",
-                "watchdog_steps", "eval_every", "eval_episodes", "eval_frames", "plot_every",
-                "grad_clip_norm", "l2_regularization",
-                "lr_decay_steps", "max_negative_rewards", "early_stop_grace", "reward_increment")
-UNIT_INTERVAL = ("discount_factor", "epsilon", "epsilon_min", "epsilon_test")
-# The thesis CNN's 8x8/4, 4x4/2 and 3x3/1 convolutions need a frame of at least this size.
-THESIS_CNN_MIN_FRAME = 36
-
-
-def _parse_value(name, kind, text):
+def _parse_value(name, kind, optional, text):
+    if optional and text.lower() in ("none", "null"):
+        return None
     try:
         if kind is bool:
             lowered = text.lower()
@@ -232,73 +271,59 @@ def _parse_value(name, kind, text):
             return int(float(text)) if float(text).is_integer() else int(text)
         return kind(text)
     except ValueError:
-        raise UserError(f"--set {name}={text}: expected {kind.__name__}") from None
+        expected = kind.__name__ + (" or none" if optional else "")
+        raise UserError(f"--set {name}={text}: expected {expected}") from None
 
 
 def apply_overrides(config, assignments):
     """`assignments` is a list of 'key=value' strings from --set."""
-    types = {f.name: type(f.default) for f in fields(Config)}
+    known = {f.name: f.metadata for f in fields(config)}
     changes = {}
     for item in assignments:
         name, sep, text = item.partition("=")
         if not sep:
             raise UserError(f"--set {item}: write KEY=VALUE, for example --set learning_rate=0.001")
-        if name not in types:
-            raise UserError(f"--set {name}: unknown setting; known: {', '.join(sorted(types))}")
-        changes[name] = _parse_value(name, types[name], text)
-    return validate(config.replace(**changes))
+        if name not in known:
+            raise UserError(f"--set {name}: unknown setting; known: {', '.join(sorted(known))}")
+        changes[name] = _parse_value(name, known[name]["kind"], known[name]["optional"], text)
+    return config.replace(**changes).validate()
 
 
 def validate(config):
-    for item in fields(Config):
-        value = getattr(config, item.name)
-        if isinstance(value, float) and not math.isfinite(value):
-            raise UserError(f"{item.name}={value}: must be a finite number")
-    for name, allowed in {**CHOICES, **_registered_choices()}.items():
-        if getattr(config, name) not in allowed:
-            raise UserError(f"{name}={getattr(config, name)}: choose one of {', '.join(allowed)}")
-    for name in POSITIVE:
-        if not getattr(config, name) > 0:
-            raise UserError(f"{name}={getattr(config, name)}: must be greater than 0")
-    for name in NON_NEGATIVE:
-        if getattr(config, name) < 0:
-            raise UserError(f"{name}={getattr(config, name)}: must not be negative")
-    for name in UNIT_INTERVAL:
-        if not 0 <= getattr(config, name) <= 1:
-            raise UserError(f"{name}={getattr(config, name)}: must be between 0 and 1")
-    if not config.hidden_units or min(config.hidden_units) <= 0:
-        raise UserError(f"hidden_units={config.hidden_units}: give positive sizes, e.g. 256,256")
-    if config.gradient_steps == 0 or config.gradient_steps < -1:
-        raise UserError(f"gradient_steps={config.gradient_steps}: give a positive count or -1 "
-                        f"(as many as train_every)")
-    if config.operator == "mellowmax" and config.double_dqn:
-        raise UserError("operator=mellowmax replaces the max that Double DQN splits; "
-                        "set double_dqn=0 or operator=max")
-    if config.car_actions not in (5, 12):
-        raise UserError(f"car_actions={config.car_actions}: choose 5 or 12 (report 003, appendix B)")
-    if config.gas_weight < 1:
-        raise UserError(f"gas_weight={config.gas_weight}: must be at least 1 (1 = uniform)")
-    if not 0 <= config.dropout < 1:
-        raise UserError(f"dropout={config.dropout}: must be at least 0 and below 1")
-    per_env = config.memory_size // config.num_envs
-    if per_env <= config.frame_stack:
-        raise UserError(f"memory_size={config.memory_size} leaves {per_env} transitions per env "
-                        f"(num_envs={config.num_envs}), not more than frame_stack="
-                        f"{config.frame_stack}: raise memory_size")
-    if config.learn_start > config.memory_size:
-        raise UserError(f"learn_start={config.learn_start} is larger than memory_size="
-                        f"{config.memory_size}: learning would never start")
-    if config.network == "thesis_cnn" and config.frame_size < THESIS_CNN_MIN_FRAME:
-        raise UserError(f"frame_size={config.frame_size}: the thesis CNN needs frames of at "
-                        f"least {THESIS_CNN_MIN_FRAME}x{THESIS_CNN_MIN_FRAME}")
-    if config.batch_size > config.memory_size:
-        raise UserError(f"batch_size={config.batch_size} is larger than memory_size={config.memory_size}")
-    if config.eval_every and not (config.eval_episodes or config.eval_frames):
-        raise UserError("eval_every is set but eval_episodes and eval_frames are both 0")
-    return config
+    return config.validate()
 
 
-def preset(name):
-    if name not in PRESETS:
-        raise UserError(f"--config {name}: unknown preset; choose one of {', '.join(PRESETS)}")
-    return PRESETS[name]
+def preset(name, presets=None):
+    presets = PRESETS if presets is None else presets
+    if name not in presets:
+        raise UserError(f"--config {name}: unknown preset; choose one of {', '.join(presets)}")
+    return presets[name]
+
+
+# Checkpoints of formats 1 and 2 (version 0.1) wrote every setting of every report into one
+# flat Config, with -1/0 where a setting was not set; `upgrade_settings` reads them as now.
+_LEGACY_UNSET = {"seed": -1, "crop_top": -1, "crop_bottom": -1, "gradient_steps": -1,
+                 "eval_episodes": 0, "eval_frames": 0, "max_steps": 0, "lr_decay_steps": 0}
+_LEGACY_CAR_DEFAULTS = {"car_actions": 5, "gas_weight": 15.0, "exploration": "uniform",
+                        "best_by": "eval", "dropout": 0.0, "max_negative_rewards": 0,
+                        "early_stop_grace": 0, "early_stop_terminal": True,
+                        "early_stop_in_eval": False, "reward_increment": 0.0,
+                        "reward_increment_on": "positive"}
+
+
+def upgrade_settings(text):
+    """A version-0.1 settings JSON as this version writes it: the report named, unset values
+    None. A core run that changed a setting only a report has now cannot be read as core."""
+    data = json.loads(text)
+    if "report" in data:
+        return text
+    for name, unset in _LEGACY_UNSET.items():
+        if data.get(name) == unset:
+            data[name] = None
+    data["report"] = "car_racing" if data.pop("env_adapter", "gym") == "car_racing" else "core"
+    if data["report"] == "core":
+        for name, default in _LEGACY_CAR_DEFAULTS.items():
+            if name in data and data.pop(name) != default:
+                raise UserError(f"setting {name} is the car_racing report's now; this core "
+                                f"checkpoint changed it, so it cannot be resumed as it was")
+    return json.dumps(data)

@@ -6,13 +6,10 @@ episode ends the lane's env is reset in the same step (Gymnasium's SAME_STEP aut
 step carries the episode's last observation and the next episode's first one.
 """
 import functools
-import importlib
 from dataclasses import dataclass
 
 import numpy as np
 
-import environment
-import hooks
 
 
 @dataclass
@@ -29,17 +26,24 @@ class LaneStep:
     def ended(self):
         return self.terminated or self.truncated
 
+    @property
+    def last_observation(self):
+        """The observation this step led to: the episode's last one when it ended."""
+        return self.final_observation if self.ended else self.observation
 
-def _worker_env(config, adapter_module):
-    importlib.import_module(adapter_module)  # a spawned worker starts with empty hooks
-    return environment.make_env(config)[0]
+
+def _worker_env(make_env, config):
+    return make_env(config)[0]
 
 
 class Lanes:
-    def __init__(self, config):
+    """`config.num_envs` envs made by `make_env(config)` (a report's, module-level so that
+    spawned workers can import it), each with its own frame pipeline."""
+
+    def __init__(self, config, make_env):
         self.config = config
         self.count = config.num_envs
-        env, pipeline = environment.make_env(config)
+        env, pipeline = make_env(config)
         self.action_space = env.action_space
         self.observation_space = env.observation_space
         self.pipelines = [pipeline] + [pipeline.copy() for _ in range(self.count - 1)]
@@ -50,8 +54,7 @@ class Lanes:
             from gymnasium.vector import AsyncVectorEnv, AutoresetMode
             # spawn: workers must not inherit a forked TensorFlow runtime
             self.env = None
-            module = hooks.ENV_ADAPTERS[config.env_adapter].__module__
-            self.vector = AsyncVectorEnv([functools.partial(_worker_env, config, module)] * self.count,
+            self.vector = AsyncVectorEnv([functools.partial(_worker_env, make_env, config)] * self.count,
                                          context="spawn", autoreset_mode=AutoresetMode.SAME_STEP)
         self._actions = None
 
@@ -99,14 +102,6 @@ class Lanes:
             observation, reset_info = self.env.reset()
         return LaneStep(observation, float(reward), terminated, truncated, info, final,
                         reset_info)
-
-    def snapshot(self):
-        """The single env's state between steps (`environment.snapshot`); None for parallel
-        envs, whose states live in their worker processes."""
-        return None if self.parallel else environment.snapshot(self.env)
-
-    def restore(self, values, arrays):
-        return not self.parallel and environment.restore_snapshot(self.env, values, arrays)
 
     def close(self):
         (self.env or self.vector).close()

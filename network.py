@@ -5,28 +5,14 @@
 `predict` loop and `model.fit`. `predict` is a compiled forward pass, never `model.predict`.
 Frames enter the model as uint8; the scaling to [0, 1] is a layer of the saved model.
 """
-import importlib
-
 import keras
 import numpy as np
 import tensorflow as tf
 from keras import layers
 
-import hooks
-
-NETWORKS = {}
+from config import Config
 
 
-def network_builder(name):
-    """Registers a builder `(inputs, config) -> last hidden tensor` under `name` (the setting
-    `network`). Other packages (car_racing) add their own networks this way."""
-    def register(function):
-        NETWORKS[name] = function
-        return function
-    return register
-
-
-@network_builder("thesis_cnn")
 def thesis_cnn(inputs, config):
     """Figure 5.3-5.5: Conv 32 8x8/4, Conv 64 4x4/2, Conv 64 3x3/1, Dense 512 (ReLU)."""
     x = inputs
@@ -54,13 +40,17 @@ def dense_initializers(config, fan_in):
             "bias_initializer": keras.initializers.RandomUniform(-bound, bound)}
 
 
-@network_builder("mlp")
 def mlp(inputs, config):
     x = layers.Flatten()(inputs) if len(inputs.shape) > 2 else inputs
     for i, units in enumerate(config.hidden_units):
         x = layers.Dense(units, activation="relu", name=f"hidden_{i}",
                          **dense_initializers(config, x.shape[-1]))(x)
     return x
+
+
+# builders `(inputs, config) -> last hidden tensor` by the setting `network`; a report hands
+# its own to DeepQNetwork (`builders`)
+BUILDERS = {"thesis_cnn": thesis_cnn, "mlp": mlp}
 
 
 def input_normalization(inputs, bounds):
@@ -91,21 +81,21 @@ def q_head(x, total_action, config):
 
 
 class DeepQNetwork:
-    def __init__(self, total_action, learning_rate=0.00025, input_dimension=(4, 84, 84),
-                 batch_size=32, discount_factor=0.99, load_path=None, config=None,
-                 input_dtype="uint8", observation_bounds=None):
-        from config import Config  # the thesis's keyword arguments win over the config's
-        config = (config or Config()).replace(learning_rate=learning_rate, batch_size=batch_size,
-                                              discount_factor=discount_factor)
-        self.config = config
+    def __init__(self, total_action, learning_rate=None, input_dimension=None, batch_size=None,
+                 discount_factor=None, load_path=None, config=None, input_dtype="uint8",
+                 observation_bounds=None, builders=None):
+        """The thesis's arguments, each defaulting to `config`'s value; `builders` adds a
+        report's network builders to the core's."""
+        given = dict(learning_rate=learning_rate, batch_size=batch_size,
+                     discount_factor=discount_factor)
+        self.config = config = (config or Config()).replace(
+            **{name: value for name, value in given.items() if value is not None})
         self.total_action = int(total_action)
-        self.learning_rate = learning_rate
-        self.batch_size = batch_size
-        self.discount_factor = discount_factor
-        self.input_dimension = tuple(input_dimension)
+        self.input_dimension = tuple(input_dimension or (config.frame_stack, config.frame_size,
+                                                         config.frame_size))
         self.input_dtype = tf.as_dtype(input_dtype)
-        self.load_path = load_path
         self.observation_bounds = observation_bounds
+        self.builders = {**BUILDERS, **(builders or {})}
         keras.mixed_precision.set_global_policy(config.precision)
         self.model = self.build_network()
         self.target_model = self.build_network()
@@ -121,19 +111,16 @@ class DeepQNetwork:
 
     def build_network(self):
         inputs = keras.Input(self.input_dimension, dtype=self.input_dtype.name, name="state")
-        name = self.config.network
-        if name not in NETWORKS and name in hooks.NETWORK_MODULES:
-            importlib.import_module(hooks.NETWORK_MODULES[name])  # registers the builder
         x = inputs
         if self.config.normalize_inputs:
             x = input_normalization(inputs, self.observation_bounds)
-        hidden = NETWORKS[name](x, self.config)
+        hidden = self.builders[self.config.network](x, self.config)
         outputs = q_head(hidden, self.total_action, self.config)
         return keras.Model(inputs, outputs, name="deep_q_network")
 
     def _make_optimizer(self):
         schedule = self.config.learning_rate
-        if self.config.lr_decay_steps:  # counted in training steps (the optimizer's iterations)
+        if self.config.lr_decay_steps is not None:  # counted in training steps (the optimizer's iterations)
             schedule = keras.optimizers.schedules.ExponentialDecay(
                 schedule, self.config.lr_decay_steps, self.config.lr_decay_rate)
         clip = {"global_clipnorm": self.config.grad_clip_norm} if self.config.grad_clip_norm else {}
@@ -179,7 +166,7 @@ class DeepQNetwork:
     def targets(self, rewards, next_states, terminals, discounts=None):
         """y = r + discount * next value * (1 - terminal). The discount is gamma, or gamma^k
         for an n-step return that ended after k steps."""
-        discounts = self.discount_factor if discounts is None else discounts
+        discounts = self.config.discount_factor if discounts is None else discounts
         next_value = tf.cast(self.next_values(next_states), tf.float32)
         return rewards + discounts * (1.0 - terminals) * next_value
 
@@ -199,7 +186,7 @@ class DeepQNetwork:
 
     def _train_burst(self, states, actions, rewards, next_states, terminals, discounts,
                      sync_every, done):
-        """K minibatches in one compiled call; the target syncs inside the graph every
+        """K minibatches (K, B, ...) in one compiled call; the target syncs inside the graph every
         `sync_every` training steps (0 = never), counted from `done` steps already taken."""
         losses = tf.TensorArray(tf.float32, size=tf.shape(actions)[0])
         for k in tf.range(tf.shape(actions)[0]):
@@ -213,27 +200,29 @@ class DeepQNetwork:
         for target, online in zip(self.target_model.variables, self.model.variables):
             target.assign(online)
 
-    def train(self, batch, target=None):
-        """One compiled gradient step (or `epochs` of them) on a sampled minibatch.
-        `batch` is (states, actions, rewards, next_states, terminals[, discounts]); `target`
-        is accepted for the thesis's signature and must be this network's target model."""
-        if target is not None and target is not self.target_model:
-            raise ValueError("train() uses this network's own target_model")
-        return float(self.train_burst([np.asarray(part)[None] for part in batch])[0])
-
-    def train_burst(self, batches, sync_every=0, done=0):
-        """Minibatches stacked on a leading axis (K, B, ...), trained in one call; returns
-        the K losses. Discounts default to gamma (one-step returns)."""
-        states, actions, rewards, next_states, terminals = batches[:5]
-        discounts = batches[5] if len(batches) > 5 else np.full(
-            actions.shape, self.discount_factor, np.float32)
+    def train(self, batch, minibatches=1, done=0):
+        """Gradient steps in one compiled call: `batch` is (states, actions, rewards,
+        next_states, terminals[, discounts]) holding `minibatches` minibatches one after the
+        other, trained in turn (each `epochs` times). When target_update_unit counts training
+        steps, the target syncs inside the graph every target_update_every of them, counted
+        from `done` already taken. Returns the losses, one per minibatch."""
+        states, actions, rewards, next_states, terminals = (
+            np.asarray(part).reshape(minibatches, -1, *np.shape(part)[1:]) for part in batch[:5])
+        discounts = (np.asarray(batch[5]).reshape(minibatches, -1) if len(batch) > 5
+                     else np.full(actions.shape, self.config.discount_factor, np.float32))
         losses = self._burst(states, actions.astype(np.int32), rewards.astype(np.float32),
                              next_states, terminals.astype(np.float32),
-                             discounts.astype(np.float32), np.int64(sync_every), np.int64(done))
+                             discounts.astype(np.float32), np.int64(self._sync_every()),
+                             np.int64(done))
         self.weights_changed = True
         if self.actor is not None:
             self.actor.refresh()
         return losses.numpy()
+
+    def _sync_every(self):
+        config = self.config
+        counts_training = config.target_network and config.target_update_unit == "training_steps"
+        return config.target_update_every if counts_training else 0
 
     def predict(self, state):
         """Q-values for one state (shape input_dimension) or a batch of them."""

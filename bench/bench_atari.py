@@ -43,7 +43,7 @@ def sb3_settings():
         "learning_rate": c.learning_rate, "buffer_size": c.memory_size,
         "learning_starts": c.learn_start, "batch_size": c.batch_size,
         "gamma": c.discount_factor, "train_freq": c.train_every,
-        "gradient_steps": c.gradient_steps,
+        "gradient_steps": -1 if c.gradient_steps is None else c.gradient_steps,
         "target_update_interval": c.target_update_every * c.train_every,  # SB3 counts env steps
         "exploration_initial_eps": HELD_EPSILON, "exploration_final_eps": HELD_EPSILON,
         "max_grad_norm": 1e30,  # the thesis clips no gradient (SB3's default is 10)
@@ -92,12 +92,13 @@ print(json.dumps({"loop": loop, "bytes": per_transition(model.replay_buffer),
 FORWARD_CODE = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
-import numpy as np, main
+import numpy as np, cli
 from config import preset
+from report import CORE
 from preprocessing import FramePipeline
 config = preset("thesis").replace(seed=0)
 pipeline = FramePipeline(None, 4, (84, 84), np.uint8)
-agent = main.build_agent(config, pipeline, 9)
+agent = cli.build_agent(CORE, config, pipeline, 9)
 state = np.zeros((4, 84, 84), np.uint8)
 for _ in range(20):
     agent.max_q(state)

@@ -59,7 +59,7 @@ def zoo_block(preset_name):
             "batch_size": c.batch_size, "buffer_size": c.memory_size,
             "learning_starts": c.learn_start, "gamma": c.discount_factor,
             "target_update_interval": c.target_update_every, "train_freq": c.train_every,
-            "gradient_steps": c.gradient_steps, "exploration_fraction": round(fraction, 6),
+            "gradient_steps": -1 if c.gradient_steps is None else c.gradient_steps, "exploration_fraction": round(fraction, 6),
             "exploration_final_eps": c.epsilon_min}
 
 

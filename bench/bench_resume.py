@@ -21,7 +21,7 @@ from tests.test_reliability import RESUMABLE, log_without_times  # noqa: E402
 
 PACMAN = ["--set", "tensorboard=0", "deterministic=1", "plot_every=0", "memory_size=400",
           "learn_start=100", "checkpoint_every=250", "max_steps=800", "eval_every=400",
-          "eval_episodes=0", "eval_frames=300", "final_eval_episodes=0"]
+          "eval_episodes=none", "eval_frames=300", "final_eval_episodes=0"]
 CASES = {"CartPole-v1": ["--config", "cartpole", *RESUMABLE], "Ms. Pac-Man": PACMAN}
 
 

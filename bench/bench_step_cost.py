@@ -34,11 +34,11 @@ def train(run_dir, steps, load=None):
 
 def loaded(path):
     import checkpoint
-    import environment
-    import main
+    import cli
+    from report import CORE
     meta, config = checkpoint.inspect(path)
-    env, pipeline = environment.make_env(config)
-    agent = main.build_agent(config, pipeline, int(env.action_space.n))
+    env, pipeline = CORE.make_env(config)
+    agent = cli.build_agent(CORE, config, pipeline, int(env.action_space.n))
     checkpoint.restore(path, agent, meta)
     observation, _ = env.reset(seed=0)
     pipeline.reset(observation)
@@ -70,7 +70,7 @@ def act_seconds(subject, times=1000):
 
 def timed(early, late, rounds, late_first):
     """{path: {"learn": s, "act": s}} medians, both acting greedily (epsilon 0)."""
-    __import__("main").quiet_tensorflow()
+    __import__("cli").quiet_tensorflow()
     first, second = (late, early) if late_first else (early, late)
     subjects = {first: loaded(first)}
     subjects[second] = loaded(second)

@@ -1,22 +1,26 @@
 """Report 003: a DQN that drives CarRacing from pixels, built on the core.
 
-Importing the package registers its preset (`car_racing`) and its hooks: the env adapter, the
-network (imported lazily, with TensorFlow) and the gas-biased exploration. No TensorFlow here.
+`REPORT` is what this package hands the core's command line: its settings class and preset,
+its env, network, exploration rule, reward increment, callbacks and plots. No TensorFlow is
+imported here (the network module imports it when a network is built).
 """
-import config
-import hooks
+from report import Report
 
-from car_racing import car_dqn
-
-config.PRESETS["car_racing"] = car_dqn.PRESET
-hooks.ENV_ADAPTERS["car_racing"] = car_dqn.make_car_env
-hooks.NETWORK_MODULES["car_cnn"] = "car_racing.network"
-hooks.EXPLORATION["gas"] = car_dqn.gas_weights
+from car_racing import car_dqn, settings
 
 
-def _training_figure(run_dir):
-    from car_racing.plot import training_figure  # matplotlib only when a plot is drawn
-    return training_figure(run_dir)
+def car_cnn(inputs, config):
+    from car_racing.network import car_cnn as build  # Keras only once a network is built
+    return build(inputs, config)
 
 
-hooks.RUN_PLOTS["car_racing"] = _training_figure
+def training_figure(run_dir):
+    from car_racing.plot import training_figure as draw  # matplotlib only when drawn
+    return draw(run_dir)
+
+
+REPORT = Report(
+    name="car_racing", config_class=settings.CarConfig, presets=settings.PRESETS,
+    make_env=car_dqn.make_car_env, networks={"car_cnn": car_cnn},
+    exploration=car_dqn.gas_weights, learn_reward=car_dqn.learn_reward,
+    plots=(training_figure,), callbacks=car_dqn.callbacks)

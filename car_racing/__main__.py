@@ -5,15 +5,24 @@
     python -m car_racing results --load RUN/best.h5       the report's 100-episode test
     python -m car_racing plot RUN [RUN ...] [--out F]     training figure; several: comparison
 """
+import argparse
 import sys
+from pathlib import Path
 
+import cli
 from errors import UserError
+
+from car_racing import REPORT
+from car_racing.plot import compare_figure, training_figure
+from car_racing.results import results
 
 USAGE = __doc__.split("\n\n", 1)[1].rstrip()
 
 
+REPORTS = {REPORT.name: REPORT}
+
+
 def plot(argv):
-    import argparse
     parser = argparse.ArgumentParser(prog="python -m car_racing plot")
     parser.add_argument("runs", nargs="+", help="run folders (with log.csv)")
     parser.add_argument("--out", help="comparison figure path (default compare.png here)")
@@ -22,11 +31,9 @@ def plot(argv):
         raise UserError(f"{message} (see python -m car_racing plot --help)")
     parser.error = error
     args = parser.parse_args(argv)
-    from pathlib import Path
     for run in args.runs:
         if not (Path(run) / "log.csv").exists():
             raise UserError(f"{run}: no log.csv there; give a run folder made by training")
-    from car_racing.plot import compare_figure, training_figure
     for run in args.runs:
         for path in training_figure(run):
             print(path)
@@ -36,15 +43,12 @@ def plot(argv):
 
 
 def main(argv):
-    import main as core
     if argv[:1] == ["results"]:
-        from car_racing.results import results
-        return core.guarded(lambda: results(argv[1:]))
+        return cli.guarded(lambda: results(argv[1:], REPORTS))
     if argv[:1] == ["plot"]:
-        return core.guarded(lambda: plot(argv[1:]))
-    if "--load" not in argv and "--config" not in argv and not {"-h", "--help"} & set(argv):
-        argv = ["--config", "car_racing", *argv]
-    return core.main(argv, prog="python -m car_racing", epilog=USAGE)
+        return cli.guarded(lambda: plot(argv[1:]))
+    return cli.main(argv, REPORTS, prog="python -m car_racing", epilog=USAGE,
+                    default_preset="car_racing")
 
 
 if __name__ == "__main__":

@@ -1,19 +1,18 @@
 """Report 003's `car_dqn`: what adapts the core DQN to CarRacing.
 
-The discrete action tables of appendix B fed to the continuous env, the env adapter (processimage,
-3 stacked frames), exploration biased to the gas, and the `car_racing` preset (appendix D).
+The discrete action tables of appendix B fed to the continuous env, the early stop on
+consecutive negative rewards, the env (processimage, 3 stacked frames), exploration biased
+to the gas, the reward increment, and the best network by the 100-episode average.
 """
 import gymnasium as gym
 import numpy as np
 
-from config import Config
+from callbacks import Callback, Evaluations, keep_if_best
 from environment import ActionRepeat
-from errors import UserError
 from preprocessing import FramePipeline
+from report import clipped_reward
 
 from car_racing.processimage import processimage
-
-CAR_FRAME = 96  # CarRacing's state_pixels
 
 # (steering, gas, brake); steering -1 is left. Appendix B, in the report's order.
 ALL_ACTIONS = np.array([[s, g, b] for s in (-1, 0, 1) for g in (1, 0) for b in (0.5, 0)],
@@ -32,12 +31,23 @@ def gas_actions(table):
 
 
 def gas_weights(config, total_action):
-    """exploration=gas: a gas action weighs `gas_weight`, any other action 1."""
+    """exploration=gas: a gas action weighs `gas_weight`, any other action 1 (uniform: None)."""
+    if config.exploration != "gas":
+        return None
     table = action_table(config.car_actions)
     if len(table) != total_action:
         raise ValueError(f"exploration=gas expects {len(table)} actions, the env has {total_action}")
     weights = np.where(gas_actions(table), config.gas_weight, 1.0)
     return weights / weights.sum()
+
+
+def learn_reward(config, reward, episode_steps):
+    """The stored reward plus the report's increment, `reward_increment * steps into the
+    episode`, on steps that earned a reward (or on all of them)."""
+    value = clipped_reward(config, reward, episode_steps)
+    if config.reward_increment and (config.reward_increment_on == "all" or reward > 0):
+        value += config.reward_increment * episode_steps
+    return value
 
 
 class DiscreteActions(gym.ActionWrapper):
@@ -75,33 +85,67 @@ def _no_render(mode):
     return None
 
 
+class EarlyStop(gym.Wrapper):
+    """Ends an episode after `limit` consecutive negative rewards (the car has left the road),
+    ignoring the first `grace` steps. Marks `info["early_stop"]`; the end is a termination
+    or, with terminal=False, a truncation."""
+
+    def __init__(self, env, limit, grace=0, terminal=True):
+        super().__init__(env)
+        self.limit, self.grace, self.terminal = limit, grace, terminal
+        self.negative = self.steps = 0
+
+    def reset(self, **kwargs):
+        self.negative = self.steps = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        self.negative = self.negative + 1 if reward < 0 and self.steps > self.grace else 0
+        if self.negative >= self.limit and not (terminated or truncated):
+            info = {**info, "early_stop": True}
+            terminated, truncated = (True, False) if self.terminal else (False, True)
+        return observation, reward, terminated, truncated, info
+
+    def get_state(self):
+        return {"negative": self.negative, "steps": self.steps}, {}
+
+    def set_state(self, values, arrays):
+        self.negative, self.steps = int(values["negative"]), int(values["steps"])
+
+
 def make_car_env(config, render_mode=None, for_eval=False):
-    """CarRacing-v3 (continuous) behind the report's action table, and its frame pipeline."""
-    if config.env_id not in gym.registry or not config.env_id.startswith("CarRacing"):
-        raise UserError(f"env_adapter=car_racing drives CarRacing (e.g. CarRacing-v3), "
-                        f"not {config.env_id!r}")
-    if config.frame_size != CAR_FRAME:
-        raise UserError(f"frame_size={config.frame_size}: CarRacing's frames are "
-                        f"{CAR_FRAME}x{CAR_FRAME} and are fed as they are; leave frame_size at "
-                        f"{CAR_FRAME}")
+    """CarRacing (continuous) behind the report's action table, with the action repeat and,
+    in training (or when early_stop_in_eval), the early stop; and its frame pipeline."""
     env = gym.make(config.env_id, render_mode=render_mode, continuous=True,
                    disable_env_checker=True)  # it would warn about the skipped frames
     env = DiscreteActions(env, action_table(config.car_actions))
     if config.action_repeat > 1:
         env = CarActionRepeat(env, config.action_repeat)
+    if config.max_negative_rewards and (config.early_stop_in_eval or not for_eval):
+        env = EarlyStop(env, config.max_negative_rewards, config.early_stop_grace,
+                        config.early_stop_terminal)
     size = env.observation_space.shape[:2]
     return env, FramePipeline(processimage, config.frame_stack, size, np.uint8)
 
 
-PRESET = Config(
-    env_id="CarRacing-v3", env_adapter="car_racing", network="car_cnn", hidden_units=(400,),
-    l2_regularization=1e-6, optimizer="adam", learning_rate=0.001, lr_decay_rate=0.7,
-    lr_decay_steps=200_000, loss="mse",
-    epsilon=1.0, epsilon_min=0.05, epsilon_decay=0.95 / 100_000, epsilon_test=0.0,
-    learn_start=1_000, memory_size=150_000, target_update_every=1_000, batch_size=64,
-    discount_factor=0.95, train_every=1, frame_stack=3, frame_size=CAR_FRAME, clip_rewards=False,
-    watchdog_steps=0, action_repeat=3, max_negative_rewards=8, early_stop_grace=10,
-    reward_increment=0.2, reward_increment_on="positive", exploration="gas", car_actions=5,
-    gas_weight=15.0, num_envs=2, eval_every=25_000, eval_episodes=5, eval_frames=0,
-    plot_every=50, checkpoint_every=25_000, best_by="avg100", max_episodes=100_000,
-)
+class KeepBestAverage(Callback):
+    """best_by=avg100: RUN/best.h5 is the network with the best 100-episode training average
+    so far, counted once 100 episodes are in."""
+
+    def on_episode_end(self, loop, game):
+        if len(loop.run.scores) >= 100:
+            keep_if_best(loop.agent, loop.run, loop.config,
+                         float(np.mean(loop.run.scores[-100:])), "best.h5")
+
+
+def callbacks(config, standard):
+    """The core's callbacks, with the best network kept by the training average instead of
+    by evaluations when best_by=avg100."""
+    if config.best_by != "avg100":
+        return standard
+    for callback in standard:
+        if isinstance(callback, Evaluations):
+            callback.keep_best = False
+    return standard + [KeepBestAverage()]

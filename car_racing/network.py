@@ -1,4 +1,4 @@
-"""Report 003, appendix C: the small CarRacing network, registered as `network=car_cnn`.
+"""Report 003, appendix C: the small CarRacing network (`network=car_cnn`).
 
 Conv 8 7x7/4 ReLU -> MaxPool 2x2/2 -> Conv 16 3x3/1 ReLU -> MaxPool 2x2/2 -> Flatten (400)
 -> Dense 400 ReLU (hidden_units) -> the core's Q head; L2 (`l2_regularization`) on every
@@ -7,10 +7,9 @@ are the report's: 23x23x8 -> 12x12x8 -> 10x10x16 -> 5x5x16 -> 400.
 """
 from keras import layers
 
-from network import network_builder, regularizer
+from network import regularizer
 
 
-@network_builder("car_cnn")
 def car_cnn(inputs, config):
     x = layers.Rescaling(1.0 / 255.0, name="scale")(inputs)  # uint8 in: scale first, as a
     x = layers.Permute((2, 3, 1), name="channels_last")(x)  # uint8 transpose is slow on CPU

@@ -9,10 +9,15 @@ epsilon_test (0 in the preset)."""
 import argparse
 import csv
 import json
-import sys
 from pathlib import Path
 
+import numpy as np
+
+import cli
 from errors import UserError
+from evaluation import describe
+
+from car_racing.plot import test_figures
 
 
 def parse_args(argv):
@@ -40,20 +45,16 @@ def parse_args(argv):
     return args
 
 
-def results(argv):
-    import main
+def results(argv, reports):
+    """The test of --load's checkpoint; `reports` are the reports its settings may name."""
     args = parse_args(argv)
     out = Path(args.out) if args.out else Path(args.load).parent
-    main.load_plugins()
-    result, config = main.evaluate_checkpoint(args, args.episodes)
+    result, config = cli.evaluate_checkpoint(args, args.episodes, reports, "car_racing")
     if not result["complete"]:  # a part of the test is not the test: nothing is written
-        import training
-        print(training.describe(result) + f"; nothing written to {out}")
+        print(describe(result) + f"; nothing written to {out}")
         if args.json:
             print(json.dumps({**result, "env_id": config.env_id, "checkpoint": args.load}))
-        return main.STOPPED
-    import numpy as np
-    from car_racing.plot import test_figures
+        return cli.STOPPED
     scores = np.asarray(result["scores"])
     kept = scores[-args.last:] if args.last else scores
     out.mkdir(parents=True, exist_ok=True)
@@ -74,7 +75,3 @@ def results(argv):
                           "solved": bool(kept.mean() >= 900), "scores": scores.tolist(),
                           "env_id": config.env_id, "checkpoint": args.load}))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(results(sys.argv[1:]))

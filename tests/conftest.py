@@ -23,17 +23,46 @@ def tiny_config():
                                       learn_start=8, seed=0)
 
 
-def training_parts(config, run_dir):
-    """A real agent, real env lanes and a run folder for driving `training.train` directly."""
-    import lanes as lanes_module
-    import main
-    import training
-    main.load_plugins()
+def training_parts(config, run_dir, report=None):
+    """A real agent, real env lanes and a run folder for driving `training.train` directly,
+    built from `report`'s pieces (the core's by default)."""
+    import cli
+    from lanes import Lanes
+    from report import CORE
+    from run_folder import Run
+    report = report or CORE
     run_dir.mkdir(parents=True, exist_ok=True)
-    lanes = lanes_module.Lanes(config)
-    agent = main.build_agent(config, lanes.pipeline, int(lanes.action_space.n),
-                             lanes.observation_space)
-    return agent, lanes, training.Run(run_dir)
+    lanes = Lanes(config, report.make_env)
+    agent = cli.build_agent(report, config, lanes.pipeline, int(lanes.action_space.n),
+                            lanes.observation_space)
+    return agent, lanes, Run(run_dir, tensorboard=config.tensorboard)
+
+
+def make_agent(config):
+    """A real Agent on 4-float states and 2 actions, with the thesis's keyword arguments."""
+    import numpy as np
+
+    from agent import Agent
+    return Agent(2, learning_rate=config.learning_rate, input_dimension=(4,),
+                 batch_size=config.batch_size, discount_factor=config.discount_factor,
+                 memory_size=config.memory_size, epsilon=config.epsilon,
+                 epsilon_decay=config.epsilon_decay, config=config, frame_dtype=np.float32)
+
+
+def trained_agent(config, steps=40):
+    """`make_agent`'s agent after `steps` stored transitions, learning as they come."""
+    import numpy as np
+    agent = make_agent(config)
+    rng = np.random.default_rng(0)
+    state = rng.standard_normal(4).astype(np.float32)
+    for i in range(steps):
+        nxt = rng.standard_normal(4).astype(np.float32)
+        agent.store_transition(state, i % 2, 1.0, nxt, i % 10 == 9)
+        agent.count_step()
+        if agent.gradient_steps_due():
+            agent.learn()
+        state = nxt
+    return agent
 
 
 class Running:

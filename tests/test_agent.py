@@ -1,14 +1,14 @@
 import numpy as np
 import pytest
 
-from tests.test_checkpoint import make_agent
+from tests.conftest import make_agent
 
 
 def test_epsilon_decays_linearly_to_its_floor(tiny_config):
     agent = make_agent(tiny_config.replace(epsilon=1.0, epsilon_decay=0.25, epsilon_min=0.1))
     values = []
     for _ in range(5):
-        agent.update_epsilon()
+        agent.count_step()
         values.append(agent.epsilon)
     assert np.allclose(values, [0.75, 0.5, 0.25, 0.1, 0.1])
     assert agent.epsilon_at(2) == 0.5  # a pure function of the step count
@@ -23,7 +23,7 @@ def test_thesis_schedule_reaches_the_floor_after_a_million_steps(tiny_config):
     assert agent.epsilon_at(999_000) > 0.1 and agent.epsilon_at(1_000_000) == pytest.approx(0.1)
     assert agent.epsilon_at(5_000_000) == 0.1
     agent.step_count = 999_999
-    agent.update_epsilon()  # the millionth step
+    agent.count_step()  # the millionth step
     assert agent.epsilon == pytest.approx(0.1)
 
 

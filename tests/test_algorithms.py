@@ -123,10 +123,12 @@ def test_a_fused_burst_equals_single_steps_with_the_target_synced_between(jit_co
     batches = [rng.uniform(0, 1, (3, 2, 2)).astype(np.float32), rng.integers(0, 3, (3, 2)),
                rng.normal(size=(3, 2)).astype(np.float32),
                rng.uniform(0, 1, (3, 2, 2)).astype(np.float32), np.zeros((3, 2), np.float32)]
-    fused, single = tiny(optimizer="adam", jit_compile=jit_compile), tiny(optimizer="adam")
-    losses = fused.train_burst(batches, sync_every=2, done=0)
+    fused = tiny(optimizer="adam", jit_compile=jit_compile, target_update_every=2)
+    single = tiny(optimizer="adam")
+    losses = fused.train([part.reshape(6, *part.shape[2:]) for part in batches], 3)
     for k in range(3):
-        assert single.train([part[k] for part in batches]) == pytest.approx(losses[k], rel=1e-5)
+        loss = single.train([part[k] for part in batches])[0]
+        assert loss == pytest.approx(losses[k], rel=1e-5)
         if k == 1:
             single.update_target()
     for a, b in zip(fused.model.get_weights() + fused.target_model.get_weights(),
@@ -154,8 +156,8 @@ def test_n_step_returns_across_an_episode_end_and_a_truncation():
 def test_target_syncs_count_episodes_or_env_steps():
     config = preset("cartpole").replace(hidden_units=(4,), target_update_unit="episodes",
                                         target_update_every=2)
-    agent = Agent(2, input_dimension=(4,), memory_size=64, batch_size=8, config=config,
-                  frame_dtype=np.float32, seed=0)
+    agent = Agent(2, input_dimension=(4,), memory_size=64, batch_size=8,
+                  config=config.replace(seed=0), frame_dtype=np.float32)
 
     def synced():
         return all(np.array_equal(a, b) for a, b in zip(agent.networks.model.get_weights(),
@@ -167,9 +169,9 @@ def test_target_syncs_count_episodes_or_env_steps():
     assert synced()
     agent.config = agent.config.replace(target_update_unit="env_steps", target_update_every=3)
     agent.networks.set_weights([w + 1 for w in agent.networks.model.get_weights()])
-    agent.update_epsilon(), agent.update_epsilon()
+    agent.count_step(), agent.count_step()
     assert not synced()
-    agent.update_epsilon()
+    agent.count_step()
     assert synced()
 
 
@@ -182,15 +184,15 @@ def test_torch_initializer_draws_kernels_and_biases_within_one_over_sqrt_fan_in(
     assert np.abs(head).max() <= 1 / 8 and np.abs(head_bias).max() <= 1 / 8  # 1/sqrt(64)
 
 
-def test_gradient_steps_minus_one_trains_as_many_steps_as_train_every():
-    config = preset("cartpole").replace(hidden_units=(4,), train_every=4, gradient_steps=-1,
-                                        learn_start=8)
+def test_gradient_steps_none_trains_as_many_steps_as_train_every():
+    config = preset("cartpole").replace(hidden_units=(4,), train_every=4, gradient_steps=None,
+                                        learn_start=8, seed=0)
     agent = Agent(2, input_dimension=(4,), memory_size=64, batch_size=8, config=config,
-                  frame_dtype=np.float32, seed=0)
+                  frame_dtype=np.float32)
     due = []
     for step in range(16):
         state = np.full(4, step, np.float32)
         agent.store_transition(state, 0, 1.0, state + 1, False)
-        agent.update_epsilon()
+        agent.count_step()
         due.append(agent.gradient_steps_due())
     assert due == [0] * 7 + [4] + [0] * 3 + [4] + [0] * 3 + [4]

@@ -61,10 +61,10 @@ def test_the_car_racing_baselines_explore_as_the_preset_does():
 
     import bench_car_racing
     from car_racing.car_dqn import gas_weights
-    from config import preset
+    from car_racing.settings import PRESET
     actions = bench_car_racing.preset_actions(30_000)
     frequencies = np.bincount(actions, minlength=5) / len(actions)
-    assert frequencies == pytest.approx(gas_weights(preset("car_racing"), 5), abs=0.01)
+    assert frequencies == pytest.approx(gas_weights(PRESET, 5), abs=0.01)
     assert frequencies[1] > 0.7  # the gas action, 15 times as likely as each other
 
 

@@ -5,17 +5,15 @@ import json
 import numpy as np
 import pytest
 
-import car_racing  # noqa: F401  (registers the preset and hooks)
-import environment
-from car_racing.car_dqn import ALL_ACTIONS, SELECTED_ACTIONS, gas_weights
-from car_racing.processimage import BAR_ROWS, grass_mask, processimage
-from config import preset
-from tests.conftest import ROOT
-
 import subprocess
 import sys
 
-CAR = preset("car_racing")
+from car_racing import REPORT
+from car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, gas_weights,
+                                learn_reward, make_car_env)
+from car_racing.processimage import BAR_ROWS, grass_mask, processimage
+from car_racing.settings import PRESET as CAR
+from tests.conftest import ROOT, training_parts
 
 
 def run_car(*args, timeout=240):
@@ -54,7 +52,7 @@ def test_action_tables_are_appendix_b():
         [0, 0, 0.5], [0, 0, 0], [1, 1, 0.5], [1, 1, 0], [1, 0, 0.5], [1, 0, 0]]
     assert SELECTED_ACTIONS.tolist() == [[-1, 0, 0], [0, 1, 0], [0, 0, 0.5], [0, 0, 0], [1, 0, 0]]
     for count in (5, 12):
-        env, _ = environment.make_env(CAR.replace(car_actions=count))
+        env, _ = make_car_env(CAR.replace(car_actions=count))
         assert env.action_space.n == count
         env.close()
 
@@ -65,20 +63,21 @@ def test_gas_biased_exploration_frequencies(tiny_config):
     assert weights[1] == pytest.approx(15 / 19)  # [0, 1, 0] weighs 15, the other four 1
     twelve = gas_weights(CAR.replace(car_actions=12), 12)
     assert np.flatnonzero(twelve == twelve.max()).tolist() == [1, 5, 9]  # gas, no brake
-    config = tiny_config.replace(exploration="gas")
-    agent = Agent(5, input_dimension=(4,), memory_size=64, batch_size=8, config=config, seed=0)
+    agent = Agent(5, input_dimension=(4,), memory_size=64, batch_size=8, config=tiny_config,
+                  exploration=lambda config, total_action: gas_weights(CAR, total_action))
     draws = np.bincount([agent.random_action() for _ in range(20000)], minlength=5) / 20000
     assert draws[1] == pytest.approx(15 / 19, abs=0.01)
     assert draws[[0, 2, 3, 4]] == pytest.approx([1 / 19] * 4, abs=0.01)
-    uniform = Agent(5, input_dimension=(4,), memory_size=64, batch_size=8, config=tiny_config,
-                    seed=0)
+    uniform = Agent(5, input_dimension=(4,), memory_size=64, batch_size=8, config=tiny_config)
+    assert gas_weights(CAR.replace(exploration="uniform"), 5) is None
     assert np.bincount([uniform.random_action() for _ in range(5000)]).min() > 900
 
 
 def test_network_is_appendix_c():
     from network import DeepQNetwork
     net = DeepQNetwork(5, learning_rate=CAR.learning_rate, input_dimension=(3, 96, 96),
-                       batch_size=64, discount_factor=0.95, config=CAR)
+                       batch_size=64, discount_factor=0.95, config=CAR,
+                       builders=REPORT.networks)
     shapes = {layer.name: tuple(layer.output.shape[1:]) for layer in net.model.layers}
     assert shapes["conv1"] == (23, 23, 8) and shapes["pool1"] == (12, 12, 8)
     assert shapes["conv2"] == (10, 10, 16) and shapes["pool2"] == (5, 5, 16)
@@ -89,12 +88,13 @@ def test_network_is_appendix_c():
         net.optimizer, "learning_rate_schedule") else net.optimizer._learning_rate
     for step, expected in ((0, 0.001), (200_000, 0.0007), (400_000, 0.00049)):
         assert float(schedule(step)) == pytest.approx(expected, rel=1e-5)
-    dropout = DeepQNetwork(5, input_dimension=(3, 96, 96), config=CAR.replace(dropout=0.5))
+    dropout = DeepQNetwork(5, input_dimension=(3, 96, 96), config=CAR.replace(dropout=0.5),
+                           builders=REPORT.networks)
     assert any(layer.__class__.__name__ == "Dropout" for layer in dropout.model.layers)
 
 
 def test_early_stop_after_8_negative_rewards():
-    env, _ = environment.make_env(CAR)
+    env, _ = make_car_env(CAR)
     env.reset(seed=0)
     ends = []
     for step in range(1, 40):
@@ -106,13 +106,12 @@ def test_early_stop_after_8_negative_rewards():
     # 10 steps of grace (the report's code), then 8 consecutive -0.3 (3 frames of -0.1 each)
     assert ends[-1][0] == 10 + 8 and ends[-1][2] and ends[-1][3]
     assert all(reward < 0 for _, reward, _, _ in ends[10:])
-    evaluation, _ = environment.make_env(CAR, for_eval=True)  # tests play whole episodes
-    assert not isinstance(evaluation, environment.EarlyStop)
+    evaluation, _ = make_car_env(CAR, for_eval=True)  # tests play whole episodes
+    assert not isinstance(evaluation, EarlyStop)
     evaluation.close()
 
 
 def test_reward_increment_rule():
-    from training import learn_reward
     assert learn_reward(CAR, 3.2, 10) == pytest.approx(3.2 + 0.2 * 10)  # a tile: increment
     assert learn_reward(CAR, -0.3, 10) == pytest.approx(-0.3)  # no tile: unchanged
     every = CAR.replace(reward_increment_on="all")
@@ -145,10 +144,9 @@ def test_the_replay_holds_the_increment_and_the_log_the_raw_score(tmp_path):
     """Through the real loop (one env): every stored reward is the env's, plus 0.2 x the step
     in the episode where the env paid a tile; each logged score is the env's own sum."""
     import training
-    from tests.conftest import training_parts
     config = CAR.replace(num_envs=1, seed=0, memory_size=2000, learn_start=2000, eval_every=0,
                          plot_every=0, tensorboard=False, checkpoint_every=10 ** 9)
-    agent, lanes, run = training_parts(config, tmp_path)
+    agent, lanes, run = training_parts(config, tmp_path, REPORT)
     raw, ends = [], []
     stepped = lanes.step_wait
 
@@ -159,7 +157,7 @@ def test_the_replay_holds_the_increment_and_the_log_the_raw_score(tmp_path):
         return steps
     lanes.step_wait = recorded
     try:
-        training.train(agent, lanes, config, run, steps=150)
+        training.train(agent, lanes, config, run, steps=150, learn_reward=REPORT.learn_reward)
     finally:
         lanes.close()
     expected, episode = [], 0
@@ -194,8 +192,15 @@ def test_results_and_resume(car_run, tmp_path):
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 340
 
 
+def test_the_car_settings_that_shape_its_network_are_fixed_on_load(car_run):
+    run_dir, _ = car_run
+    for setting in ("dropout=0.5", "car_actions=12"):
+        result = run_car("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set", setting)
+        assert result.returncode == 2 and "network computes" in result.stderr, result.stderr
+
+
 @pytest.mark.parametrize("args, fragment", [
-    (["--set", "car_actions=7"], "choose 5 or 12"),
+    (["--set", "car_actions=7"], "choose one of 5, 12"),
     (["--env", "CartPole-v1"], "drives CarRacing"),
     (["results", "--load", "nothing.h5"], "no such checkpoint"),
     (["results", "--episodes", "0", "--load", "x.h5"], "at least 1"),
@@ -206,3 +211,15 @@ def test_car_user_errors(args, fragment):
     assert result.returncode == 2, result.stdout + result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in result.stderr
+
+
+def test_best_by_avg100_keeps_best_h5_instead_of_the_evaluations_best():
+    import callbacks
+    from car_racing.car_dqn import KeepBestAverage, callbacks as car_callbacks
+    standard = callbacks.standard(CAR, eval_env=(None, None))
+    chosen = car_callbacks(CAR, standard)
+    evaluations = next(c for c in chosen if isinstance(c, callbacks.Evaluations))
+    assert not evaluations.keep_best and isinstance(chosen[-1], KeepBestAverage)
+    by_eval = car_callbacks(CAR.replace(best_by="eval"), callbacks.standard(CAR, (None, None)))
+    assert not any(isinstance(c, KeepBestAverage) for c in by_eval)
+    assert next(c for c in by_eval if isinstance(c, callbacks.Evaluations)).keep_best

@@ -7,31 +7,9 @@ import numpy as np
 import pytest
 
 import checkpoint
-from agent import Agent
 from config import VERSION
 from errors import UserError
-
-
-def make_agent(config):
-    return Agent(2, learning_rate=config.learning_rate, input_dimension=(4,),
-                 batch_size=config.batch_size, discount_factor=config.discount_factor,
-                 memory_size=config.memory_size, epsilon=config.epsilon,
-                 epsilon_decay=config.epsilon_decay, config=config, frame_dtype=np.float32,
-                 seed=config.seed)
-
-
-def trained_agent(config, steps=40):
-    agent = make_agent(config)
-    rng = np.random.default_rng(0)
-    state = rng.standard_normal(4).astype(np.float32)
-    for i in range(steps):
-        nxt = rng.standard_normal(4).astype(np.float32)
-        agent.store_transition(state, i % 2, 1.0, nxt, i % 10 == 9)
-        agent.update_epsilon()
-        if agent.ready_to_learn():
-            agent.learn()
-        state = nxt
-    return agent
+from tests.conftest import make_agent, trained_agent
 
 
 def flip_a_weight(path):
@@ -81,7 +59,8 @@ def test_plain_keras_loads_the_checkpoint_without_project_code(tmp_path, tiny_co
 
 def test_a_crash_mid_save_keeps_the_old_checkpoint_and_its_replay(tmp_path, tiny_config,
                                                                    monkeypatch, capsys):
-    import training
+    import callbacks
+    from run_folder import Run
     agent = trained_agent(tiny_config)
     path = checkpoint.save(tmp_path / "checkpoint.h5", agent, {"episode": 1}, with_replay=True)
     before = path.read_bytes()
@@ -90,8 +69,8 @@ def test_a_crash_mid_save_keeps_the_old_checkpoint_and_its_replay(tmp_path, tiny
         raise OSError("disk full")
     monkeypatch.setattr(checkpoint, "_checksum", crash)
     later = trained_agent(tiny_config, steps=60)
-    run = training.Run(tmp_path, {"episode": 2})
-    assert training.save_checkpoint(later, run, tiny_config, with_replay=True) is None
+    run = Run(tmp_path, {"episode": 2})
+    assert callbacks.save_checkpoint(later, run, tiny_config, with_replay=True) is None
     assert "checkpoint not written (disk full); the previous one is intact" in capsys.readouterr().err
     monkeypatch.undo()
     assert path.read_bytes() == before
@@ -167,18 +146,19 @@ def test_the_module_allowlist_matches_whole_module_names(module, refused):
 
 def test_the_best_so_far_rises_only_once_its_file_is_written(tmp_path, tiny_config, monkeypatch,
                                                              capsys):
-    import training
+    from callbacks import keep_if_best
+    from run_folder import Run
     agent = trained_agent(tiny_config)
-    run = training.Run(tmp_path)
+    run = Run(tmp_path)
 
     def crash(*args, **kwargs):
         raise OSError("disk full")
     monkeypatch.setattr(checkpoint, "_checksum", crash)
-    training._keep_if_best(agent, run, tiny_config, 50.0, "50.0_best.h5")
+    keep_if_best(agent, run, tiny_config, 50.0, "50.0_best.h5")
     assert run.best_mean == -np.inf and run.best_path is None
     assert "checkpoint not written (disk full)" in capsys.readouterr().err
     monkeypatch.undo()
-    training._keep_if_best(agent, run, tiny_config, 40.0, "40.0_best.h5")  # still a better one
+    keep_if_best(agent, run, tiny_config, 40.0, "40.0_best.h5")  # still a better one
     assert run.best_mean == 40.0 and run.best_path == str(tmp_path / "40.0_best.h5")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["40.0_best.h5"]
 
@@ -186,26 +166,26 @@ def test_the_best_so_far_rises_only_once_its_file_is_written(tmp_path, tiny_conf
 def test_the_log_rewrite_on_resume_is_atomic(tmp_path, monkeypatch):
     import csv
 
-    import training
+    import run_folder
     log = tmp_path / "log.csv"
     rows = "".join(f"{i},{10 * i},10,1.0,0.5,0.1,{i},1.0,{i}\n" for i in range(1, 6))
-    log.write_text(",".join(training.LOG_FIELDS) + "\n" + rows)
+    log.write_text(",".join(run_folder.LOG_FIELDS) + "\n" + rows)
     before = log.read_bytes()
 
     def killed(self, rows):
         raise OSError("killed")
     monkeypatch.setattr(csv.DictWriter, "writerows", killed)
     with pytest.raises(OSError):
-        training.Run(tmp_path).open_log(step_count=30)  # rows after step 30 are dropped
+        run_folder.Run(tmp_path).open_log(step_count=30)  # rows after step 30 are dropped
     assert log.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["log.csv"]
     monkeypatch.undo()
-    run = training.Run(tmp_path)
+    run = run_folder.Run(tmp_path)
     run.open_log(step_count=30)
     run.close()
     assert [r["steps"] for r in csv.DictReader(open(log))] == ["10", "20", "30"]
     with open(log, "a") as handle:  # a row cut off inside its last field by a kill
         handle.write("4,40,10,1.0,0.5,0.1,4,1.0,3")
-    run = training.Run(tmp_path)
+    run = run_folder.Run(tmp_path)
     run.open_log(step_count=50)
     run.close()
     assert [r["steps"] for r in csv.DictReader(open(log))] == ["10", "20", "30"]
@@ -261,7 +241,7 @@ def test_a_checkpoint_of_another_format_is_refused_naming_both_versions(tmp_path
     with h5py.File(path, "a") as handle:
         handle[checkpoint.GROUP].attrs["meta"] = json.dumps({**meta, "format": 99,
                                                              "version": "9.0"})
-    expected = rf"format 99 \(tool version 9\.0\).*\(version {VERSION}\) reads formats 1 and 2"
+    expected = rf"format 99 \(tool version 9\.0\).*\(version {VERSION}\) reads formats 1, 2, 3"
     with pytest.raises(UserError, match=expected):
         checkpoint.inspect(path)
 

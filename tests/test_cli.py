@@ -24,7 +24,7 @@ def assert_user_error(result, *fragments):
     (["--config", "nope"], "unknown preset"),
     (["--set", "learning_rate=0"], "must be greater than 0"),
     (["--set", "batch_size=-4"], "must be greater than 0"),
-    (["--set", "discount_factor=1.5"], "between 0 and 1"),
+    (["--set", "discount_factor=1.5"], "must be at most 1"),
     (["--set", "warp=9"], "unknown setting"),
     (["--set", "batch_size=abc"], "expected int"),
     (["--steps", "-1"], "must not be negative"),
@@ -36,11 +36,12 @@ def assert_user_error(result, *fragments):
     (["--set", "learning_rate=inf"], "must be a finite number"),
     (["--set", "grad_clip_norm=nan"], "must be a finite number"),
     (["--set", "l2_regularization=nan"], "must be a finite number"),
-    (["--set", "reward_increment=nan"], "must be a finite number"),
+    (["--config", "car_racing", "--set", "reward_increment=nan"], "must be a finite number"),
     (["--config", "car_racing", "--set", "gas_weight=nan"], "must be a finite number"),
     # settings that make the network unbuildable or learning impossible, refused up front
     (["--set", "frame_size=7", "--steps", "10"], "at least 36x36"),
-    (["--set", "network=car_cnn", "frame_size=20", "--steps", "10"], "cannot be built"),
+    (["--set", "network=car_cnn"], "choose one of thesis_cnn, mlp"),  # the car report's
+    (["--set", "gradient_steps=-1"], "must be greater than 0, or none"),  # version 0.1's -1
     (["--config", "car_racing", "--set", "frame_size=84", "--steps", "10"], "leave frame_size"),
     (["--set", "memory_size=8", "num_envs=2", "--steps", "10"], "not more than frame_stack=4"),
     (["--set", "learn_start=5000", "--steps", "10"], "learning would never start"),
@@ -175,11 +176,23 @@ def test_a_refused_start_leaves_no_empty_run_folder(tmp_path):
     assert not run_dir.exists()
 
 
-def test_a_refused_network_leaves_no_run_folder(tmp_path):
+def test_a_refused_start_leaves_no_run_folder(tmp_path):
     run_dir = tmp_path / "run"
-    assert_user_error(run_main("--set", "network=car_cnn", "frame_size=20", "--steps", "10",
-                               "--run-dir", run_dir), "cannot be built")
+    assert_user_error(run_main("--config", "cartpole", "--set", "memory_size=100000000000",
+                               "--steps", "10", "--run-dir", run_dir), "is free")
     assert not run_dir.exists()
+
+
+def test_a_network_keras_refuses_is_one_line_naming_the_settings():
+    import cli
+    from car_racing import REPORT
+    from car_racing.settings import PRESET
+    from errors import UserError
+    from preprocessing import FramePipeline
+    too_small = FramePipeline(None, 3, (20, 20), "uint8")  # car_cnn's pools need 96x96
+    with pytest.raises(UserError, match=r"network=car_cnn cannot be built for states "
+                                        r"\(3, 20, 20\).*check network"):
+        cli.build_agent(REPORT, PRESET.replace(seed=0), too_small, 5)
 
 
 def test_learning_starts_once_the_memory_is_full_when_learn_start_equals_its_size(tmp_path):
@@ -191,8 +204,7 @@ def test_learning_starts_once_the_memory_is_full_when_learn_start_equals_its_siz
     assert json.loads(result.stdout.strip().splitlines()[-1])["training_count"] > 0
 
 
-@pytest.mark.parametrize("setting", ["normalize_inputs=1", "crop_top=10", "crop_bottom=150",
-                                     "dropout=0.5"])
+@pytest.mark.parametrize("setting", ["normalize_inputs=1", "crop_top=10", "crop_bottom=150"])
 def test_a_setting_that_changes_what_the_network_computes_is_fixed_on_load(cartpole_run, setting):
     run_dir, _ = cartpole_run
     before = (run_dir / "checkpoint.h5").read_bytes()

@@ -8,7 +8,7 @@ from preprocessing import preprocess, shift
 
 
 def ms_pacman_frame():
-    env, _ = environment.make_env(preset("thesis"))
+    env, _ = environment.make_gym_env(preset("thesis"))
     observation, _ = env.reset(seed=0)
     env.close()
     return observation
@@ -32,7 +32,7 @@ def test_shift_drops_oldest_and_appends_newest():
 
 
 def test_pipeline_state_shapes():
-    env, pipeline = environment.make_env(preset("thesis"))
+    env, pipeline = environment.make_gym_env(preset("thesis"))
     observation, _ = env.reset(seed=0)
     state, frame = pipeline.reset(observation)
     assert state.shape == (4, 84, 84) and state.dtype == np.uint8
@@ -55,7 +55,7 @@ def test_unknown_and_continuous_ids_are_user_errors():
     with pytest.raises(UserError, match="did you mean"):
         environment.resolve_env_id("CartPole-v9")
     with pytest.raises(UserError, match="car_racing"):
-        environment.make_env(preset("cartpole").replace(env_id="Pendulum-v1"))
+        environment.make_gym_env(preset("cartpole").replace(env_id="Pendulum-v1"))
 
 
 def test_watchdog_truncates_a_frozen_episode():

@@ -8,13 +8,7 @@ import subprocess
 import sys
 import time
 
-import numpy as np
-import pytest
-
 import checkpoint
-import environment
-import plotting
-from config import preset
 from tests.conftest import ROOT, run_main
 
 TRAIN = ["--config", "cartpole", "--seed", "0", "--steps", "100000", "--set", "tensorboard=0",
@@ -66,7 +60,7 @@ def test_ctrl_c_during_an_evaluation_checkpoints_and_exits_0(tmp_path):
     process = subprocess.Popen(
         [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
          "--run-dir", str(tmp_path), "--set", "tensorboard=0", "eval_every=600",
-         "eval_episodes=0", "eval_frames=1000000000", "learn_start=50000"],
+         "eval_episodes=none", "eval_frames=1000000000", "learn_start=50000"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     for line in process.stdout:
         if line.startswith("Evaluating at step"):
@@ -118,64 +112,6 @@ def test_sigterm_during_a_plot_finishes_it_then_checkpoints_and_exits_0(tmp_path
     assert meta["episode"] == 20  # stopped after the episode whose plot was interrupted
 
 
-@pytest.mark.parametrize("name", ["cartpole", "thesis"])
-def test_an_env_snapshot_restored_elsewhere_plays_on_identically(name):
-    config = preset(name)
-    env, _ = environment.make_env(config)
-    env.reset(seed=5)
-    for i in range(10):
-        env.step(i % 2)
-    values, arrays = environment.snapshot(env)
-    actions = [i % 2 for i in range(20)]  # CartPole stays up under these: no terminal
-    expected = [env.step(a)[:4] for a in actions]
-    other, _ = environment.make_env(config)
-    other.reset(seed=99)
-    assert environment.restore_snapshot(other, values, arrays)
-    for want, got in zip(expected, (other.step(a)[:4] for a in actions)):
-        assert np.array_equal(want[0], got[0]) and want[1:] == got[1:]
-    # an env built differently (no watchdog / no time limit) is left alone: a new game
-    different, _ = environment.make_env(config.replace(watchdog_steps=0) if name == "thesis"
-                                        else config.replace(env_id="MountainCar-v0"))
-    different.reset(seed=1)
-    assert not environment.restore_snapshot(different, values, arrays)
-
-
-# 3,000 steps with an evaluation at step 1,000 that plays 20,000 frames (a few seconds)
-RESUMABLE = ["--set", "tensorboard=0", "deterministic=1", "plot_every=0", "learn_start=200",
-             "max_steps=3000", "final_eval_episodes=0", "eval_every=1000", "eval_episodes=0",
-             "eval_frames=20000"]
-
-
-def log_without_times(run_dir):
-    return [{k: v for k, v in row.items() if k != "wall_time"}
-            for row in plotting.read_log(run_dir / "log.csv")]
-
-
-def test_stopped_inside_an_evaluation_and_resumed_equals_uninterrupted(tmp_path):
-    whole, parts = tmp_path / "whole", tmp_path / "parts"
-    uninterrupted = run_main("--config", "cartpole", "--seed", "0", "--run-dir", whole, *RESUMABLE)
-    assert uninterrupted.returncode == 0, uninterrupted.stderr[-2000:]
-    process = subprocess.Popen(
-        [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
-         "--run-dir", str(parts), *RESUMABLE], stdout=subprocess.PIPE, text=True)
-    for line in process.stdout:
-        if line.startswith("Evaluating at step"):
-            break
-    process.send_signal(signal.SIGINT)
-    process.communicate(timeout=60)
-    assert process.returncode == 0
-    meta, _ = checkpoint.inspect(parts / "checkpoint.h5")
-    assert meta["eval_pending"] and meta["step_count"] < 3000  # stopped inside the evaluation
-    assert "meta/step_count" in checkpoint.differences(whole / "checkpoint.h5",
-                                                       parts / "checkpoint.h5")
-    resumed = run_main("--load", parts / "checkpoint.h5", "--set", "deterministic=1")
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert "resumed the game in progress" in resumed.stdout
-    assert checkpoint.differences(whole / "checkpoint.h5", parts / "checkpoint.h5") == []
-    assert log_without_times(whole) == log_without_times(parts)
-    assert any(name.endswith("_best.h5") for name in map(str, parts.iterdir()))
-
-
 def test_a_non_finite_loss_stops_with_exit_1_and_keeps_the_checkpoint(tmp_path):
     trained = run_main("--config", "cartpole", "--seed", "0", "--steps", "300", "--run-dir",
                        tmp_path, "--set", "tensorboard=0", "learn_start=100")
@@ -190,9 +126,9 @@ def test_a_non_finite_loss_stops_with_exit_1_and_keeps_the_checkpoint(tmp_path):
 
 
 def test_ctrl_c_during_the_plot_command_is_one_line_and_exit_130(tmp_path):
-    import training
+    import run_folder
     rows = "".join(f"{i},{10 * i},10,{i % 50},0.5,0.1,{i},20.0,{i}\n" for i in range(1, 400_001))
-    (tmp_path / "log.csv").write_text(",".join(training.LOG_FIELDS) + "\n" + rows)
+    (tmp_path / "log.csv").write_text(",".join(run_folder.LOG_FIELDS) + "\n" + rows)
     process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), "plot", str(tmp_path)],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(1.0)  # 400,000 rows take several seconds to read and draw

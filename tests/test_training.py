@@ -4,6 +4,8 @@ import csv
 import numpy as np
 import pytest
 
+import callbacks
+import evaluation
 import training
 from config import preset
 from tests.conftest import run_main, training_parts
@@ -17,11 +19,11 @@ def test_an_evaluation_that_finished_no_episode_reports_no_score(tmp_path):
     config = preset("cartpole").replace(hidden_units=(8,), seed=0)
     agent, lanes, _ = training_parts(config, tmp_path)
     env, pipeline = lanes.env, lanes.pipeline
-    result = training.evaluate(agent, env, pipeline, config, episodes=5, stop=Stopped())
+    result = evaluation.evaluate(agent, env, pipeline, episodes=5, stop=Stopped())
     lanes.close()
     assert result["episodes"] == 0 and result["complete"] is False
     assert result["mean"] is None and result["std"] is None and result["scores"] == []
-    line = training.describe(result)
+    line = evaluation.describe(result)
     assert "no episode finished" in line and "not a result" in line
 
 
@@ -58,7 +60,7 @@ def test_a_stop_inside_the_last_game_of_a_frame_budget_is_not_a_whole_test(tmp_p
     agent, lanes, _ = training_parts(config, tmp_path)
     # a budget of 2 frames: the first game runs past it (whole games), and the stop lands there
     stop = StopAfterSteps(lanes.env, 3)
-    result = training.evaluate(agent, lanes.env, lanes.pipeline, config, frames=2, stop=stop)
+    result = evaluation.evaluate(agent, lanes.env, lanes.pipeline, frames=2, stop=stop)
     lanes.close()
     assert result["episodes"] == 0 and result["complete"] is False
 
@@ -68,7 +70,7 @@ def test_a_stop_on_the_last_step_keeps_the_finished_game(tmp_path, episodes, com
     config = preset("cartpole").replace(hidden_units=(8,), seed=0)
     agent, lanes, _ = training_parts(config, tmp_path)
     stop = StopAtGameOver(lanes.env)
-    result = training.evaluate(agent, lanes.env, lanes.pipeline, config, episodes=episodes,
+    result = evaluation.evaluate(agent, lanes.env, lanes.pipeline, episodes=episodes,
                                stop=stop)
     lanes.close()
     assert stop.requested and result["episodes"] == 1 and result["complete"] is complete
@@ -79,10 +81,10 @@ def test_eval_frames_count_resets_and_steps_as_the_thesis_does(tmp_path):
     config = preset("cartpole").replace(hidden_units=(8,), seed=0, epsilon_test=0.0)
     agent, lanes, _ = training_parts(config, tmp_path)
     env, pipeline = lanes.env, lanes.pipeline
-    lengths = training.evaluate(agent, env, pipeline, config, episodes=3, seed=5)["scores"]
+    lengths = evaluation.evaluate(agent, env, pipeline, episodes=3, seed=5)["scores"]
     # CartPole scores 1 a step: the first two games use lengths[0] + lengths[1] + 2 frames
     budget = int(lengths[0] + lengths[1]) + 2
-    result = training.evaluate(agent, env, pipeline, config, frames=budget, seed=5)
+    result = evaluation.evaluate(agent, env, pipeline, frames=budget, seed=5)
     lanes.close()
     assert result["scores"] == lengths[:2] and result["complete"]
     assert result["requested_frames"] == budget
@@ -90,7 +92,7 @@ def test_eval_frames_count_resets_and_steps_as_the_thesis_does(tmp_path):
 
 def test_the_speed_meter_reads_steady_for_a_steady_run():
     now = [0.0]
-    meter = training.SpeedMeter(0, window=60.0, clock=lambda: now[0])
+    meter = callbacks.SpeedMeter(0, window=60.0, clock=lambda: now[0])
     rates = []
     for end in (3.0, 31.0, 31.5, 33.0, 62.0, 62.2, 95.0, 140.0):  # episodes of any length
         now[0] = end
@@ -194,3 +196,56 @@ def test_a_training_fault_still_writes_every_buffered_scalar(tmp_path):
     episodes = len(list(csv.DictReader(open(tmp_path / "log.csv"))))
     assert episodes > 5 and event_scalars(tmp_path).get("train/score") == episodes
     assert run.log_file.closed
+
+
+class Recorder(callbacks.Callback):
+    """Every event the loop sends, with the step and episode counts it sees."""
+
+    def __init__(self):
+        self.events = []
+
+    def on_start(self, loop):
+        self.events.append(("start", loop.agent.step_count))
+
+    def on_step(self, loop):
+        self.events.append(("step", loop.agent.step_count))
+
+    def on_episode_end(self, loop, game):
+        self.events.append(("episode", loop.run.episode, game.steps, game.score))
+
+    def between_steps(self, loop):
+        self.events.append(("between", loop.agent.step_count))
+
+    def on_end(self, loop):
+        self.events.append(("end", loop.agent.step_count))
+        return {"recorded": len(self.events)}
+
+
+def test_the_loop_calls_its_callbacks_in_the_thesis_order(tmp_path):
+    """Driven directly on real CartPole: a start, one step event per env step followed by the
+    moment between steps, an episode end after its last step (its length and score those of
+    the game just played), an end whose dict joins the summary."""
+    config = preset("cartpole").replace(hidden_units=(8,), seed=0, learn_start=32,
+                                        batch_size=8, tensorboard=False, plot_every=0)
+    agent, lanes, run = training_parts(config, tmp_path)
+    recorder = Recorder()
+    try:
+        summary = training.train(agent, lanes, config, run, steps=200,
+                                 callbacks=[callbacks.Checkpoints(), recorder])
+    finally:
+        lanes.close()
+    kinds = [event[0] for event in recorder.events]
+    assert kinds[0] == "start" and kinds[-1] == "end" and kinds.count("step") == 200
+    steps = [event[1] for event in recorder.events if event[0] == "step"]
+    assert steps == list(range(1, 201))
+    games = [event for event in recorder.events if event[0] == "episode"]
+    assert games and [g[1] for g in games] == list(range(1, len(games) + 1))
+    assert sum(g[2] for g in games) <= 200 and all(g[3] == g[2] for g in games)  # 1 a step
+    for i, kind in enumerate(kinds[1:-1], 1):  # a step, then its game's end if it ended
+        if kind == "step":  # there, then the moment between steps
+            assert kinds[i + 1] in ("between", "episode")
+        if kind == "episode":
+            assert kinds[i - 1] == "step" and kinds[i + 1] == "between"
+    assert summary["recorded"] == len(recorder.events) and summary["steps"] == 200
+    assert summary["checkpoint"] == str(tmp_path / "checkpoint.h5")
+    assert summary["training_count"] == agent.training_count > 0

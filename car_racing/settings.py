@@ -1,0 +1,50 @@
+"""Report 003's settings: `CarConfig`, the core's `Config` with the car report's own fields,
+and its preset (appendix D)."""
+from dataclasses import dataclass
+from typing import ClassVar
+
+from config import Config, setting
+from errors import UserError
+
+CAR_FRAME = 96  # CarRacing's state_pixels, fed as they are
+
+
+@dataclass(frozen=True)
+class CarConfig(Config):
+    REPORT: ClassVar[str] = "car_racing"
+
+    env_id: str = setting("CarRacing-v3", "a CarRacing id (the continuous env behind the action table)")
+    network: str = setting("car_cnn", "hidden layers: the report's (appendix C) or the core's", choices=("car_cnn", "thesis_cnn", "mlp"), fixed=True)
+    dropout: float = setting(0.0, "dropout rate after car_cnn's dense layer (sessions 21-23)", minimum=0, below=1, fixed=True)
+    car_actions: int = setting(5, "the action table of appendix B: 5 (selected) or 12 (all)", choices=(5, 12), fixed=True)
+    exploration: str = setting("gas", "random actions: uniform, or gas (gas actions weigh gas_weight)", choices=("uniform", "gas"))
+    gas_weight: float = setting(15.0, "exploration=gas: a gas action's weight, the others' is 1", minimum=1)
+    max_negative_rewards: int = setting(8, "early stop after N consecutive negative rewards; 0 = off", minimum=0)
+    early_stop_grace: int = setting(10, "agent steps at an episode's start that the early stop ignores", minimum=0)
+    early_stop_terminal: bool = setting(True, "an early stop ends the target (else it is a truncation)")
+    early_stop_in_eval: bool = setting(False, "evaluations play whole episodes unless this is set")
+    reward_increment: float = setting(0.2, "learn reward + increment * steps into the episode", minimum=0)
+    reward_increment_on: str = setting("positive", "steps that earned a reward (positive) | all", choices=("positive", "all"))
+    best_by: str = setting("avg100", "avg100: best.h5 by the 100-episode training average; eval: [mean]_best.h5", choices=("avg100", "eval"))
+
+    def _check_together(self):
+        super()._check_together()
+        if not self.env_id.startswith("CarRacing"):
+            raise UserError(f"the car_racing report drives CarRacing (e.g. CarRacing-v3), "
+                            f"not {self.env_id!r}")
+        if self.frame_size != CAR_FRAME:
+            raise UserError(f"frame_size={self.frame_size}: CarRacing's frames are "
+                            f"{CAR_FRAME}x{CAR_FRAME} and are fed as they are; leave frame_size at "
+                            f"{CAR_FRAME}")
+
+
+PRESET = CarConfig(
+    hidden_units=(400,), l2_regularization=1e-6, optimizer="adam",
+    learning_rate=0.001, lr_decay_rate=0.7, lr_decay_steps=200_000, loss="mse",
+    epsilon=1.0, epsilon_min=0.05, epsilon_decay=0.95 / 100_000, epsilon_test=0.0,
+    learn_start=1_000, memory_size=150_000, target_update_every=1_000, batch_size=64,
+    discount_factor=0.95, train_every=1, frame_stack=3, frame_size=CAR_FRAME, clip_rewards=False,
+    watchdog_steps=0, action_repeat=3, num_envs=2, eval_every=25_000, eval_episodes=5,
+    eval_frames=None, plot_every=50, checkpoint_every=25_000, max_episodes=100_000,
+)
+PRESETS = {"car_racing": PRESET}

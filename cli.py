@@ -1,0 +1,419 @@
+"""The command line: train, resume, evaluate and plot, for the core and any report handed in.
+
+`main(argv, reports)` is what `python main.py` and `python -m car_racing` run; `reports` maps a
+report's name to its `Report` (or to a function giving one, so a package is imported only when
+named). Every user mistake is one line on stderr and exit code 2; it is detected before
+TensorFlow is imported wherever possible.
+"""
+import argparse
+import contextlib
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import callbacks
+import checkpoint
+import environment
+import evaluation
+import plotting
+import report as reports_module
+import training
+from config import apply_overrides
+from errors import SecondInterrupt, TrainingError, UserError
+from lanes import Lanes
+from run_folder import Run
+
+STOPPED = 130  # exit code of a test that a signal cut short: its figures are not a result
+
+
+def parse_args(argv, prog="main.py", epilog=None):
+    parser = argparse.ArgumentParser(
+        prog=prog, description="Deep Q-Network training on Gymnasium environments.",
+        epilog=epilog or "Subcommand: `main.py plot RUN_DIR` redraws a run's plots.",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", help="Gymnasium id (default: the preset's, the thesis's "
+                                      "MsPacmanDeterministic-v4)")
+    parser.add_argument("--config", help="preset: thesis (default), nature, cartpole, car_racing")
+    parser.add_argument("--steps", type=int, default=0, help="N more env steps in this run")
+    parser.add_argument("--episodes", type=int, default=0, help="N more episodes in this run")
+    parser.add_argument("--seed", type=int, help="seed for networks, env and exploration")
+    parser.add_argument("--run-dir", help="run folder (default checkpoints/<env>-<time>, or the "
+                                          "checkpoint's folder with --load)")
+    parser.add_argument("--load", help="checkpoint .h5 to resume (or to evaluate)")
+    parser.add_argument("--evaluate", type=int, default=0, metavar="N",
+                        help="play N test episodes with --load's checkpoint and exit")
+    parser.add_argument("--json", action="store_true", help="last stdout line: a JSON summary")
+    parser.add_argument("--video", action="store_true", help="record evaluation episodes (mp4)")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="change settings, e.g. --set learning_rate=0.001 epochs=100")
+
+    def error(message):  # argparse's own errors: one line, exit 2
+        raise UserError(f"{message} (see {prog} --help)")
+    parser.error = error
+    args = parser.parse_args(argv)
+    for name in ("steps", "episodes", "evaluate"):
+        if getattr(args, name) < 0:
+            raise UserError(f"--{name} {getattr(args, name)}: must not be negative")
+    if args.steps and args.episodes:
+        raise UserError("give --steps or --episodes, not both")
+    if args.evaluate and not args.load:
+        raise UserError("--evaluate needs --load PATH: the checkpoint to test")
+    return args
+
+
+def resolve_config(args, reports, default_preset="thesis"):
+    """(report, config, checkpoint metadata or None) from the preset or the checkpoint, then
+    --env, --seed and --set; a seed left unset is drawn here and recorded."""
+    meta = None
+    if args.load:
+        if args.config:
+            raise UserError("--config cannot be combined with --load: the checkpoint's settings "
+                            "are used (change them with --set)")
+        meta, saved = checkpoint.inspect(args.load, reports)
+        report, config = reports_module.find(saved.REPORT, reports), saved
+    else:
+        report, config = reports_module.find_preset(args.config or default_preset, reports)
+    if args.env is not None:
+        config = config.replace(env_id=args.env)
+    if args.seed is not None:
+        config = config.replace(seed=args.seed)
+    config = apply_overrides(config, args.set)
+    if meta is not None:
+        changed = [name for name in config.fixed_on_load()
+                   if getattr(config, name) != getattr(saved, name)]
+        if changed:
+            raise UserError(f"--set {', '.join(changed)}: changes what the checkpoint's network "
+                            f"computes; keep the checkpoint's value or start a new run")
+    if config.seed is None:
+        config = config.replace(seed=int.from_bytes(os.urandom(3), "little"))
+    return report, config.validate(), meta
+
+
+def check_run_dir(args, run_dir):
+    """Training writes RUN/checkpoint.h5 and RUN/log.csv: refuse where that would overwrite a
+    run other than the one being resumed (a best file's folder, a fresh start in a used one)."""
+    held = [name for name in ("checkpoint.h5", "log.csv") if (run_dir / name).exists()]
+    held += sorted(path.name for path in run_dir.glob("*best.h5"))
+    newest = run_dir / "checkpoint.h5"
+    resuming = args.load and newest.exists() and newest.samefile(args.load)
+    if not held or resuming:
+        return
+    resume = f"resume with --load {newest}, or " if newest.exists() else ""
+    if args.load:
+        raise UserError(f"{args.load} is not {run_dir}'s newest state: training from it there "
+                        f"would overwrite its {' and '.join(held)}; {resume}go on from "
+                        f"{Path(args.load).name} in a new folder with --run-dir NEW")
+    raise UserError(f"{run_dir} already holds a run ({', '.join(held)}); {resume}choose a new "
+                    f"--run-dir")
+
+
+def writable_run_dir(args, config, training=True):
+    if args.run_dir:
+        run_dir = Path(args.run_dir)
+    elif args.load:
+        run_dir = Path(args.load).parent
+    else:
+        slug = config.env_id.replace("/", "_")
+        run_dir = Path("checkpoints") / f"{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if training:
+        check_run_dir(args, run_dir)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=run_dir):
+            pass
+    except OSError as error:
+        raise UserError(f"run folder {run_dir} is not writable ({error.strerror}); "
+                        f"choose another with --run-dir") from None
+    return run_dir
+
+
+@contextlib.contextmanager
+def removed_if_refused(run_dir):
+    """A start that is refused or interrupted leaves no empty run folder behind."""
+    empty_before = not any(run_dir.iterdir())
+    try:
+        yield
+    except (UserError, KeyboardInterrupt):
+        if empty_before and not any(run_dir.iterdir()):
+            run_dir.rmdir()
+        raise
+
+
+def available_memory():
+    try:
+        with open("/proc/meminfo") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+
+
+def replay_bytes(config, pipeline):
+    frame = pipeline.frame_dtype.itemsize
+    for size in pipeline.frame_shape:
+        frame *= size
+    return config.memory_size * (frame + 4 + 4 + 3)  # frame, action, reward, 3 flags
+
+
+def check_memory(config, pipeline):
+    needed, free = replay_bytes(config, pipeline), available_memory()
+    per = needed / config.memory_size
+    print(f"replay memory: {config.memory_size:,} transitions, {needed / 1e9:.3g} GB "
+          f"({per:,.0f} bytes each)", flush=True)
+    if needed > free:
+        raise UserError(f"replay memory needs {needed / 1e9:.2f} GB but only {free / 1e9:.2f} GB "
+                        f"is free; lower memory_size (--set memory_size=...)")
+
+
+def quiet_tensorflow():
+    """Import TensorFlow without its start-up banner: TF_CPP_MIN_LOG_LEVEL set from inside the
+    process does not silence it, so stderr is closed for the import alone."""
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+    import logging
+    logging.getLogger("absl").setLevel(logging.ERROR)
+    saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 2)
+    try:
+        import tensorflow as tf
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+    tf.get_logger().setLevel("ERROR")
+    return tf
+
+
+def observation_bounds(config, observation_space):
+    """The env's observation box for normalize_inputs (None when the setting is off)."""
+    if not config.normalize_inputs:
+        return None
+    import numpy as np
+    low, high = (np.asarray(getattr(observation_space, name, np.inf), dtype=np.float64)
+                 for name in ("low", "high"))
+    if not (np.isfinite(low).all() and np.isfinite(high).all()):
+        raise UserError(f"normalize_inputs: {config.env_id}'s observations have no finite "
+                        f"bounds to scale by; set normalize_inputs=0")
+    return low, high
+
+
+def build_agent(report, config, pipeline, total_action, observation_space=None):
+    """The agent for these settings, with the report's network builders and exploration rule;
+    TensorFlow is imported here, quietly, and seeded."""
+    tf = quiet_tensorflow()
+    import keras
+    from agent import Agent  # imports TensorFlow: only once the settings are known good
+    keras.utils.set_random_seed(config.seed)
+    if config.deterministic:
+        tf.config.experimental.enable_op_determinism()
+    bounds = observation_bounds(config, observation_space)
+    try:
+        return Agent(total_action, input_dimension=pipeline.state_shape, config=config,
+                     frame_dtype=pipeline.frame_dtype, observation_bounds=bounds,
+                     exploration=report.exploration, builders=report.networks)
+    except Exception as error:  # Keras refusing the layers these settings make, or memory
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise UserError(f"network={config.network} cannot be built for states "
+                        f"{pipeline.state_shape} with these settings ({type(error).__name__}: "
+                        f"{reason}); check network, hidden_units, frame_size, frame_stack and memory_size"
+                        ) from None
+
+
+def prepared_agent(args, report, config, meta, env, pipeline, training=True):
+    """The agent for `env`, with --load's checkpoint restored into it when one is given
+    (for training: with its replay memory, and its training step traced up front)."""
+    total_action = int(env.action_space.n)
+    if meta is not None:
+        checkpoint.check_fits(args.load, meta, pipeline.state_shape, total_action, config.env_id)
+    if training:
+        check_memory(config, pipeline)
+    agent = build_agent(report, config, pipeline, total_action, env.observation_space)
+    if training:
+        agent.networks.trace()
+    if meta is not None:
+        replay_note = checkpoint.restore(args.load, agent, meta, with_replay=training)
+        print(f"resumed {args.load}: step {agent.step_count:,}, training # "
+              f"{agent.training_count:,}, epsilon {agent.epsilon:.4f}"
+              + (f"; {replay_note}" if replay_note else ""), flush=True)
+    return agent
+
+
+def evaluation_env(report, config, run_dir, record, prefix="eval"):
+    """The env tests and evaluations play, with every episode recorded to
+    run_dir/videos/PREFIX-episode-K.mp4 when `record`."""
+    env, pipeline = report.make_env(config, render_mode="rgb_array" if record else None,
+                                    for_eval=True)
+    if record:
+        import video  # imageio-ffmpeg, the `video` extra: only when recording
+        env = video.EpisodeVideo(env, run_dir / "videos", prefix)
+    return env, pipeline
+
+
+def check_video(args, config=None):
+    if not args.video:
+        return
+    import video
+    video.check_available()
+    if config is not None and not (config.eval_every or config.final_eval_episodes):
+        raise UserError("--video records evaluation and final-test episodes, and this run "
+                        "has neither; set eval_every=N or final_eval_episodes=N")
+
+
+def print_note(config):
+    """The log line about an aliased env id, if any (an unknown id is refused here)."""
+    note = environment.describe(config)
+    if note:
+        print(note, flush=True)
+
+
+def evaluate_checkpoint(args, episodes, reports, default_preset="thesis"):
+    """--load's checkpoint played for `episodes` test episodes: (result dict, config)."""
+    report, config, meta = resolve_config(args, reports, default_preset)
+    check_video(args)
+    run_dir = writable_run_dir(args, config, training=False) if args.video else None
+    print_note(config)
+    env, pipeline = evaluation_env(report, config, run_dir, args.video, prefix="test")
+    try:
+        agent = prepared_agent(args, report, config, meta, env, pipeline, training=False)
+        stop = training.StopFlag("stopping the test (nothing to save)").install()
+        result = evaluation.evaluate(agent, env, pipeline, episodes, stop=stop,
+                                     seed=config.seed + 1)
+    finally:
+        env.close()  # writes the last recorded episode
+    return result, config
+
+
+def evaluate_command(args, reports, default_preset):
+    result, _ = evaluate_checkpoint(args, args.evaluate, reports, default_preset)
+    print(evaluation.describe(result))
+    if args.json:
+        print(json.dumps(result))
+    return 0 if result["complete"] else STOPPED
+
+
+def run(args, reports, default_preset="thesis"):
+    """Train (fresh or resumed) as the arguments say, then the final test when it is due."""
+    if args.evaluate:
+        return evaluate_command(args, reports, default_preset)
+    report, config, meta = resolve_config(args, reports, default_preset)
+    check_video(args, config)
+    print_note(config)
+    run_dir = writable_run_dir(args, config)
+    with removed_if_refused(run_dir):
+        lanes = Lanes(config, report.make_env)
+        agent = prepared_agent(args, report, config, meta, lanes, lanes.pipeline)
+    stop = training.StopFlag().install()
+    print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
+          f"{config.num_envs} env{'s' if config.num_envs > 1 else ''})", flush=True)
+    eval_env = evaluation_env(report, config, run_dir, args.video) if config.eval_every else None
+    try:
+        summary = training.train(
+            agent, lanes, config, Run(run_dir, meta, config.tensorboard), args.steps,
+            args.episodes, report.callbacks(config, callbacks.standard(config, eval_env,
+                                                                       report.plots)),
+            stop, config.seed + agent.step_count,
+            checkpoint.read_episode(args.load) if meta else None, report.learn_reward)
+        print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "
+              f"{summary['episodes']} episodes)", flush=True)
+        if final_test_due(config, agent, summary):
+            summary["final_eval"] = final_test(report, agent, config, run_dir, args.video,
+                                               summary, stop)
+            summary["interrupted"] = stop.requested
+    finally:
+        lanes.close()
+        if eval_env is not None:
+            eval_env[0].close()  # writes the last recorded evaluation episode
+    if args.video and not (summary["last_eval"] or summary.get("final_eval")):
+        print("--video: nothing recorded (no evaluation or final test was due in this run)",
+              flush=True)
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
+def final_test_due(config, agent, summary):
+    """The run's budget is spent (max_steps, or none set) and nothing stopped it."""
+    return bool(config.final_eval_episodes and not summary["interrupted"]
+                and (config.max_steps is None or agent.step_count >= config.max_steps))
+
+
+def final_test(report, agent, config, run_dir, record, summary, stop):
+    """Test for final_eval_episodes (with the best evaluation's weights when final_eval_best,
+    the assignment's best_weights) and say whether the env is solved."""
+    import gymnasium
+    import keras
+    source, best = "the final weights", summary.get("best_path")
+    if config.final_eval_best and best and Path(best).exists():
+        checkpoint.inspect(best, {report.name: report})  # complete and undamaged, or one line
+        agent.networks.set_weights(
+            keras.models.load_model(best, compile=False, safe_mode=True).get_weights())
+        source = f"the best weights ({Path(best).name})"
+    env, pipeline = evaluation_env(report, config, run_dir, record, prefix="final-test")
+    try:
+        result = evaluation.evaluate(agent, env, pipeline, config.final_eval_episodes,
+                                     stop=stop, seed=config.seed + 10_000)
+    finally:
+        env.close()
+    threshold = gymnasium.spec(environment.resolve_env_id(config.env_id)[0]).reward_threshold
+    verdict = ""
+    if threshold is not None:  # only a whole test is judged
+        result["solved"] = result["complete"] and result["mean"] >= threshold
+        verdict = ("" if not result["complete"] else
+                   f": solved (threshold {threshold:g})" if result["solved"]
+                   else f": not solved (threshold {threshold:g})")
+    print(evaluation.describe(result, f"Final evaluation with {source}") + verdict, flush=True)
+    return result
+
+
+def plot_command(argv):
+    """`plot RUN` redraws a run's plots; `plot RUN RUN ... [--out F]` draws several runs (seeds
+    of one preset) as their mean and spread."""
+    out = None
+    if "--out" in argv:
+        at = argv.index("--out")
+        if at + 1 >= len(argv):
+            raise UserError("plot --out needs a file name, e.g. --out seeds.png")
+        out, argv = argv[at + 1], argv[:at] + argv[at + 2:]
+    if not argv:
+        raise UserError("usage: python main.py plot RUN_DIR [RUN_DIR ...] [--out FILE]")
+    for run_dir in argv:
+        if not (Path(run_dir) / "log.csv").exists():
+            raise UserError(f"{run_dir}: no log.csv there; give a run folder made by main.py")
+    if len(argv) == 1 and out is None:
+        for path in plotting.plot_run(Path(argv[0])):
+            print(path)
+    else:
+        print(plotting.seeds_figure(argv, out or "seeds.png"))
+    return 0
+
+
+def guarded(command, interrupted="stopped during start-up (interrupted); nothing was written"):
+    """Run `command()`: a user mistake is one line on stderr and exit 2, a TrainingError exit 1,
+    an interrupt that reaches here (before the stop flag takes signals over, or its second
+    one) a line saying which and exit 130."""
+    try:
+        return command()
+    except UserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except SecondInterrupt:
+        print("stopped at once (second interrupt): no new checkpoint", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print(interrupted, file=sys.stderr)
+        return 130
+    except TrainingError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+
+
+def main(argv=None, reports=None, prog="main.py", epilog=None, default_preset="thesis"):
+    argv = sys.argv[1:] if argv is None else argv
+    reports = reports or {}
+    if argv and argv[0] == "plot":
+        return guarded(lambda: plot_command(argv[1:]), "plot stopped (interrupted)")
+    return guarded(lambda: run(parse_args(argv, prog, epilog), reports, default_preset))

@@ -1,0 +1,78 @@
+"""What a report package hands the core: `Report`, and the core's own (`CORE`: the thesis and
+the classic-control presets on any Gymnasium env).
+
+A report package (`car_racing`) builds its pieces and gives them to the command line as one
+`Report`; the core never imports a report package. A checkpoint's settings name their report,
+so `--load` finds the pieces again. Nothing here imports TensorFlow.
+"""
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+import config
+import environment
+from errors import UserError
+
+
+def uniform_exploration(config, total_action):
+    """Random actions drawn uniformly (the probabilities of each: None)."""
+    return None
+
+
+def clipped_reward(config, reward, episode_steps):
+    """The reward stored for learning: sign-clipped as the thesis does (clip_rewards), or as
+    it is; the logged score never changes."""
+    return float(np.sign(reward)) if config.clip_rewards else float(reward)
+
+
+def standard_callbacks(config, callbacks):
+    return callbacks
+
+
+@dataclass(frozen=True)
+class Report:
+    name: str
+    config_class: type
+    presets: dict
+    # (config, render_mode=None, for_eval=False) -> (gym env, FramePipeline); module-level,
+    # so parallel env workers can rebuild it
+    make_env: Callable
+    # network builders beyond the core's, by the name the setting `network` gives:
+    # (inputs, config) -> last hidden tensor
+    networks: dict = field(default_factory=dict)
+    # (config, total_action) -> probabilities of the random actions, or None for uniform
+    exploration: Callable = uniform_exploration
+    # (config, reward, steps into the episode) -> the reward stored for learning
+    learn_reward: Callable = clipped_reward
+    # plots drawn beside the core's, plot(run_dir) -> [paths]
+    plots: tuple = ()
+    # (config, the core's callbacks) -> the run's callbacks (the report may add or adjust)
+    callbacks: Callable = standard_callbacks
+
+
+CORE = Report("core", config.Config, config.PRESETS, environment.make_gym_env)
+
+
+def find(name, reports):
+    """The report named `name` from `reports` (name -> Report, or a function giving one, so
+    a package is imported only when named)."""
+    if name == CORE.name:
+        return CORE
+    if name not in reports:
+        raise UserError(f"settings of report {name!r}, which this command does not know; "
+                           f"known: {', '.join([CORE.name, *reports])}")
+    entry = reports[name]
+    return entry if isinstance(entry, Report) else entry()
+
+
+
+def find_preset(name, reports):
+    """(report, preset config) for `--config name`: the core's presets, then the reports'."""
+    if name in CORE.presets:
+        return CORE, CORE.presets[name]
+    for report in map(lambda key: find(key, reports), reports):
+        if name in report.presets:
+            return report, report.presets[name]
+    known = [*CORE.presets, *(p for key in reports for p in find(key, reports).presets)]
+    raise UserError(f"--config {name}: unknown preset; choose one of {', '.join(known)}")

@@ -1,0 +1,145 @@
+"""Settings: one source of truth (each field's default, meaning and limits on its own line),
+None where a setting is not set, the thesis's constructors reading their defaults from it, and
+version 0.1's checkpoints read as this version writes them."""
+import inspect
+import json
+from dataclasses import fields
+
+import pytest
+
+import checkpoint
+import config as config_module
+from car_racing.settings import PRESET as CAR, CarConfig
+from config import Config, apply_overrides, preset
+from errors import UserError
+from tests.conftest import make_agent, trained_agent
+
+UNSET = ("seed", "crop_top", "crop_bottom", "eval_episodes", "max_steps", "lr_decay_steps")
+
+
+def test_every_setting_says_what_it_is_and_its_kind():
+    for cls in (Config, CarConfig):
+        for item in fields(cls):
+            assert item.metadata["what"] and item.metadata["kind"] in (str, int, float, bool, tuple)
+
+
+def test_unset_settings_are_none_not_sentinels():
+    thesis = Config()
+    assert all(getattr(thesis, name) is None for name in UNSET)
+    assert preset("lunar_lander_zoo").gradient_steps is None  # the zoo's -1
+    assert preset("lunar_lander_zoo").gradient_steps_each == 4  # as many as train_every
+    changed = apply_overrides(thesis.replace(seed=3), ["seed=none", "crop_top=10", "max_steps=5"])
+    assert changed.seed is None and changed.crop_top == 10 and changed.max_steps == 5
+
+
+@pytest.mark.parametrize("assignment, fragment", [
+    ("seed=-1", None),  # any integer is a seed
+    ("gradient_steps=-1", "must be greater than 0, or none"),
+    ("eval_episodes=0", "must be greater than 0, or none"),
+    ("crop_top=-1", "must be at least 0, or none"),
+    ("max_steps=0", "must be greater than 0, or none"),
+    ("learning_rate=none", "expected float"),
+    ("batch_size=none", "expected int"),
+    ("optimizer=sgd", "choose one of rmsprop, adam"),
+    ("discount_factor=1.5", "must be at most 1"),
+    ("epsilon_test=-0.1", "must be at least 0"),
+])
+def test_each_limit_is_the_one_written_beside_its_field(assignment, fragment):
+    if fragment is None:
+        assert apply_overrides(Config(), [assignment]).seed == -1
+        return
+    with pytest.raises(UserError, match=fragment):
+        apply_overrides(Config(), [assignment])
+
+
+def test_a_report_setting_has_its_limits_and_the_core_does_not_know_it():
+    with pytest.raises(UserError, match="gas_weight=0.5: must be at least 1"):
+        apply_overrides(CAR, ["gas_weight=0.5"])
+    with pytest.raises(UserError, match="dropout=1.0: must be below 1"):
+        apply_overrides(CAR, ["dropout=1"])
+    with pytest.raises(UserError, match="unknown setting"):
+        apply_overrides(Config(), ["gas_weight=2"])
+    with pytest.raises(UserError, match="network=car_cnn: choose one of thesis_cnn, mlp"):
+        apply_overrides(Config(), ["network=car_cnn"])
+
+
+def test_the_settings_a_checkpoint_fixes_are_marked_on_their_fields():
+    core = {"network", "hidden_units", "dueling", "optimizer", "normalize_inputs",
+            "frame_stack", "frame_size", "crop_top", "crop_bottom"}
+    assert set(Config.fixed_on_load()) == core
+    assert set(CarConfig.fixed_on_load()) == core | {"dropout", "car_actions"}
+
+
+def test_the_thesis_constructors_read_their_defaults_from_the_config(tiny_config):
+    from agent import Agent
+    from network import DeepQNetwork
+    for cls in (Agent, DeepQNetwork):
+        defaults = {name: p.default for name, p in inspect.signature(cls).parameters.items()}
+        for name in ("learning_rate", "batch_size", "discount_factor", "input_dimension"):
+            assert defaults[name] is None, (cls.__name__, name)
+    agent = make_agent(tiny_config.replace(learning_rate=0.0042, batch_size=16))
+    assert agent.config.learning_rate == agent.networks.config.learning_rate == 0.0042
+    assert float(agent.networks.optimizer.learning_rate) == pytest.approx(0.0042)
+    given = Agent(2, learning_rate=0.5, input_dimension=(4,), config=tiny_config)
+    assert given.config.learning_rate == 0.5 and given.config.batch_size == tiny_config.batch_size
+    thesis = Agent(9, config=Config(seed=0))
+    assert thesis.input_dimension == (4, 84, 84)  # INPUT_DIMS from frame_stack and frame_size
+
+
+CAR_FIELDS = {"car_actions": 5, "gas_weight": 15.0, "exploration": "uniform", "best_by": "eval",
+              "dropout": 0.0, "max_negative_rewards": 0, "early_stop_grace": 0,
+              "early_stop_terminal": True, "early_stop_in_eval": False,
+              "reward_increment": 0.0, "reward_increment_on": "positive"}
+
+
+def legacy_text(base, **changes):
+    """`base` as version 0.1 wrote its settings: every report's fields in one flat dict, -1 or
+    0 where a setting was unset, no report name."""
+    data = json.loads(base.to_json())
+    data.pop("report")
+    for name, unset in config_module._LEGACY_UNSET.items():
+        if data[name] is None:
+            data[name] = unset
+    return json.dumps({"env_adapter": "gym", **CAR_FIELDS, **data, **changes})
+
+
+def test_version_0_1_settings_are_read_with_none_for_unset():
+    upgraded = json.loads(config_module.upgrade_settings(legacy_text(Config())))
+    assert upgraded["report"] == "core" and "env_adapter" not in upgraded
+    read = Config.from_json(config_module.upgrade_settings(legacy_text(
+        Config(), seed=7, gradient_steps=-1, eval_episodes=0, max_steps=0, crop_top=-1)))
+    assert (read.seed, read.gradient_steps, read.eval_episodes, read.max_steps,
+            read.crop_top) == (7, None, None, None, None)
+    car = json.loads(config_module.upgrade_settings(legacy_text(
+        CAR, env_adapter="car_racing", eval_frames=0)))
+    assert car["report"] == "car_racing" and car["eval_frames"] is None
+    assert CarConfig.from_json(json.dumps(car)).exploration == "gas"
+    with pytest.raises(UserError, match="reward_increment is the car_racing report's now"):
+        config_module.upgrade_settings(legacy_text(Config(), reward_increment=0.5))
+
+
+def test_a_version_0_1_checkpoint_loads_and_resumes(tmp_path, tiny_config):
+    import h5py
+    agent = trained_agent(tiny_config)
+    path = checkpoint.save(tmp_path / "checkpoint.h5", agent, {"episode": 3}, with_replay=True)
+    with h5py.File(path, "a") as handle:  # as version 0.1 wrote it: format 2, flat settings
+        group = handle[checkpoint.GROUP]
+        group.attrs["meta"] = json.dumps({**json.loads(group.attrs["meta"]), "format": 2})
+        group.attrs["settings"] = legacy_text(tiny_config, seed=0)
+        group.attrs["crc32"] = checkpoint._checksum(handle)
+    meta, settings = checkpoint.inspect(path)
+    assert settings == tiny_config
+    assert "restored: 40 transitions" in checkpoint.restore(path, make_agent(tiny_config), meta)
+
+
+def test_a_report_checkpoint_needs_its_report(tmp_path, tiny_config):
+    import h5py
+    agent = trained_agent(tiny_config)
+    path = checkpoint.save(tmp_path / "checkpoint.h5", agent, {"episode": 3})
+    with h5py.File(path, "a") as handle:
+        group = handle[checkpoint.GROUP]
+        data = json.loads(group.attrs["settings"])
+        group.attrs["settings"] = json.dumps({**data, "report": "car_racing"})
+        group.attrs["crc32"] = checkpoint._checksum(handle)
+    with pytest.raises(UserError, match="report 'car_racing', which this command does not know"):
+        checkpoint.inspect(path)

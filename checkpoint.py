@@ -272,6 +272,8 @@ def _settings(path, text, reports):
         return reports_module.find(name, reports or {}).config_class.from_json(text)
     except UserError as error:
         _refuse(path, str(error))
+    except ImportError as error:  # the report's package, not the file
+        _refuse(path, f"its report's package cannot be imported ({error}); reinstall it")
 
 
 def check_fits(path, meta, input_dimension, total_action, env_id):

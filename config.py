@@ -87,12 +87,12 @@ class Config:
     final_eval_best: bool = setting(False, "play the final test with the best evaluation's weights")
     eval_every: int = setting(10000, "steps between evaluations; 0 = never", minimum=0)
     eval_episodes: int = setting(None, "episodes per evaluation; None = play eval_frames", kind=int, above=0, optional=True)
-    eval_frames: int = setting(140000, "the thesis's evaluation budget (figure 5.43)", kind=int, above=0, optional=True)
+    eval_frames: int = setting(140000, "the thesis's evaluation budget (figure 5.43), used when eval_episodes is None", kind=int, above=0, optional=True)
     plot_every: int = setting(100, "episodes between plots; 0 = only at the end", minimum=0)
     checkpoint_every: int = setting(10000, "steps between checkpoints", above=0)
     save_replay: bool = setting(True, "write the replay memory beside the checkpoint")
     tensorboard: bool = setting(True, "scalars under RUN/tensorboard")
-    seed: int = setting(None, "seed of networks, env and exploration; None = draw one and record it", kind=int, optional=True)
+    seed: int = setting(None, "seed of networks, env and exploration; None = draw one and record it", kind=int, minimum=0, maximum=2 ** 32 - 1, optional=True)
     deterministic: bool = setting(False, "op determinism (slower): equal runs for equal seeds")
 
     def replace(self, **changes):
@@ -289,15 +289,10 @@ def apply_overrides(config, assignments):
     return config.replace(**changes).validate()
 
 
-def validate(config):
-    return config.validate()
-
-
-def preset(name, presets=None):
-    presets = PRESETS if presets is None else presets
-    if name not in presets:
-        raise UserError(f"--config {name}: unknown preset; choose one of {', '.join(presets)}")
-    return presets[name]
+def preset(name):
+    if name not in PRESETS:
+        raise UserError(f"--config {name}: unknown preset; choose one of {', '.join(PRESETS)}")
+    return PRESETS[name]
 
 
 # Checkpoints of formats 1 and 2 (version 0.1) wrote every setting of every report into one

@@ -6,7 +6,7 @@ imported here (the network module imports it when a network is built).
 """
 from report import Report
 
-from car_racing import car_dqn, settings
+from car_racing import best, car_dqn, settings
 
 
 def car_cnn(inputs, config):
@@ -23,4 +23,4 @@ REPORT = Report(
     name="car_racing", config_class=settings.CarConfig, presets=settings.PRESETS,
     make_env=car_dqn.make_car_env, networks={"car_cnn": car_cnn},
     exploration=car_dqn.gas_weights, learn_reward=car_dqn.learn_reward,
-    plots=(training_figure,), callbacks=car_dqn.callbacks)
+    plots=(training_figure,), callbacks=best.callbacks)

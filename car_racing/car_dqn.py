@@ -2,12 +2,11 @@
 
 The discrete action tables of appendix B fed to the continuous env, the early stop on
 consecutive negative rewards, the env (processimage, 3 stacked frames), exploration biased
-to the gas, the reward increment, and the best network by the 100-episode average.
+to the gas and the reward increment. Env workers import this module: it stays light.
 """
 import gymnasium as gym
 import numpy as np
 
-from callbacks import Callback, Evaluations, keep_if_best
 from environment import ActionRepeat
 from preprocessing import FramePipeline
 from report import clipped_reward
@@ -128,24 +127,3 @@ def make_car_env(config, render_mode=None, for_eval=False):
                         config.early_stop_terminal)
     size = env.observation_space.shape[:2]
     return env, FramePipeline(processimage, config.frame_stack, size, np.uint8)
-
-
-class KeepBestAverage(Callback):
-    """best_by=avg100: RUN/best.h5 is the network with the best 100-episode training average
-    so far, counted once 100 episodes are in."""
-
-    def on_episode_end(self, loop, game):
-        if len(loop.run.scores) >= 100:
-            keep_if_best(loop.agent, loop.run, loop.config,
-                         float(np.mean(loop.run.scores[-100:])), "best.h5")
-
-
-def callbacks(config, standard):
-    """The core's callbacks, with the best network kept by the training average instead of
-    by evaluations when best_by=avg100."""
-    if config.best_by != "avg100":
-        return standard
-    for callback in standard:
-        if isinstance(callback, Evaluations):
-            callback.keep_best = False
-    return standard + [KeepBestAverage()]

@@ -215,7 +215,7 @@ def test_car_user_errors(args, fragment):
 
 def test_best_by_avg100_keeps_best_h5_instead_of_the_evaluations_best():
     import callbacks
-    from car_racing.car_dqn import KeepBestAverage, callbacks as car_callbacks
+    from car_racing.best import KeepBestAverage, callbacks as car_callbacks
     standard = callbacks.standard(CAR, eval_env=(None, None))
     chosen = car_callbacks(CAR, standard)
     evaluations = next(c for c in chosen if isinstance(c, callbacks.Evaluations))

@@ -33,7 +33,8 @@ def test_unset_settings_are_none_not_sentinels():
 
 
 @pytest.mark.parametrize("assignment, fragment", [
-    ("seed=-1", None),  # any integer is a seed
+    ("seed=7", None),
+    ("seed=-1", "must be at least 0, or none"),  # version 0.1's "draw one" is none now
     ("gradient_steps=-1", "must be greater than 0, or none"),
     ("eval_episodes=0", "must be greater than 0, or none"),
     ("crop_top=-1", "must be at least 0, or none"),
@@ -46,7 +47,7 @@ def test_unset_settings_are_none_not_sentinels():
 ])
 def test_each_limit_is_the_one_written_beside_its_field(assignment, fragment):
     if fragment is None:
-        assert apply_overrides(Config(), [assignment]).seed == -1
+        assert apply_overrides(Config(), [assignment]).seed == 7
         return
     with pytest.raises(UserError, match=fragment):
         apply_overrides(Config(), [assignment])

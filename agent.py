@@ -21,13 +21,11 @@ class Agent:
         constants when no config is given). `exploration(config, total_action)` gives the
         probabilities of the random actions (None: uniform); `builders` are network builders
         beyond the core's (a report's)."""
-        given = dict(learning_rate=learning_rate, batch_size=batch_size,
-                     discount_factor=discount_factor, memory_size=memory_size, epsilon=epsilon,
-                     epsilon_decay=epsilon_decay)
-        self.config = config = (config or Config()).replace(
-            **{name: value for name, value in given.items() if value is not None})
+        self.config = config = (config or Config()).given(
+            learning_rate=learning_rate, batch_size=batch_size, discount_factor=discount_factor,
+            memory_size=memory_size, epsilon=epsilon, epsilon_decay=epsilon_decay)
         self.total_action = int(total_action)
-        self.input_dimension = tuple(input_dimension or _thesis_dimension(config))
+        self.input_dimension = tuple(input_dimension or config.input_dims)
         self.epsilon = config.epsilon
         self.rng = np.random.default_rng(config.seed)
         # tests and evaluations draw from their own generator: playing them never changes
@@ -148,9 +146,3 @@ class Agent:
         if not ((stored or self.memory.full) and self.step_count % config.train_every == 0):
             return 0
         return config.gradient_steps_each
-
-
-def _thesis_dimension(config):
-    """INPUT_DIMS: (frame_stack, frame_size, frame_size), or one frame when not stacked."""
-    frame = (config.frame_size, config.frame_size)
-    return (config.frame_stack, *frame) if config.frame_stack > 1 else frame

@@ -320,7 +320,7 @@ def restore(path, agent, meta, with_replay=True):
             agent.test_rng.bit_generator.state = json.loads(group.attrs["test_rng"])
     agent.step_count = int(meta["step_count"])
     agent.training_count = int(meta["training_count"])
-    agent.epsilon = agent.epsilon_at(agent.step_count)
+    agent.update_epsilon()
     if not with_replay:
         return None
     if not meta.get("replay_saved"):

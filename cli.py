@@ -8,11 +8,15 @@ TensorFlow is imported wherever possible.
 import argparse
 import contextlib
 import json
+import logging
 import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import gymnasium
+import numpy as np
 
 import callbacks
 import checkpoint
@@ -21,6 +25,7 @@ import evaluation
 import plotting
 import report as reports_module
 import training
+import video
 from config import apply_overrides
 from errors import SecondInterrupt, TrainingError, UserError
 from lanes import Lanes
@@ -174,7 +179,6 @@ def quiet_tensorflow():
     """Import TensorFlow without its start-up banner: TF_CPP_MIN_LOG_LEVEL set from inside the
     process does not silence it, so stderr is closed for the import alone."""
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
-    import logging
     logging.getLogger("absl").setLevel(logging.ERROR)
     saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
     os.dup2(null, 2)
@@ -192,7 +196,6 @@ def observation_bounds(config, observation_space):
     """The env's observation box for normalize_inputs (None when the setting is off)."""
     if not config.normalize_inputs:
         return None
-    import numpy as np
     low, high = (np.asarray(getattr(observation_space, name, np.inf), dtype=np.float64)
                  for name in ("low", "high"))
     if not (np.isfinite(low).all() and np.isfinite(high).all()):
@@ -248,7 +251,6 @@ def evaluation_env(report, config, run_dir, record, prefix="eval"):
     env, pipeline = report.make_env(config, render_mode="rgb_array" if record else None,
                                     for_eval=True)
     if record:
-        import video  # imageio-ffmpeg, the `video` extra: only when recording
         env = video.EpisodeVideo(env, run_dir / "videos", prefix)
     return env, pipeline
 
@@ -256,7 +258,6 @@ def evaluation_env(report, config, run_dir, record, prefix="eval"):
 def check_video(args, config=None):
     if not args.video:
         return
-    import video
     video.check_available()
     if config is not None and not (config.eval_every or config.final_eval_episodes):
         raise UserError("--video records evaluation and final-test episodes, and this run "
@@ -344,8 +345,7 @@ def final_test_due(config, agent, summary):
 def final_test(report, agent, config, run_dir, record, summary, stop):
     """Test for final_eval_episodes (with the best evaluation's weights when final_eval_best,
     the assignment's best_weights) and say whether the env is solved."""
-    import gymnasium
-    import keras
+    import keras  # TensorFlow is loaded by now (build_agent)
     source, best = "the final weights", summary.get("best_path")
     if config.final_eval_best and best and Path(best).exists():
         checkpoint.inspect(best, {report.name: report})  # complete and undamaged, or one line

@@ -98,6 +98,16 @@ class Config:
     def replace(self, **changes):
         return dataclasses.replace(self, **changes)
 
+    def given(self, **values):
+        """This config with the values that are not None (a constructor's given arguments)."""
+        return self.replace(**{name: value for name, value in values.items() if value is not None})
+
+    @property
+    def input_dims(self):
+        """The thesis's INPUT_DIMS: (frame_stack, frame_size, frame_size), or one frame."""
+        frame = (self.frame_size, self.frame_size)
+        return (self.frame_stack, *frame) if self.frame_stack > 1 else frame
+
     def to_json(self):
         return json.dumps({"report": self.REPORT, **dataclasses.asdict(self)}, sort_keys=True)
 
@@ -178,7 +188,8 @@ def _check_limits(name, value, limits):
         bound = limits[key]
         if bound is not None and fails(value, bound):
             unset = ", or none" if limits["optional"] else ""
-            raise UserError(f"{name}={value}: {words} {bound:g}{unset}")
+            shown = f"{bound:g}" if isinstance(bound, float) else f"{bound}"
+            raise UserError(f"{name}={value}: {words} {shown}{unset}")
 
 
 PRESETS = {

@@ -86,13 +86,10 @@ class DeepQNetwork:
                  observation_bounds=None, builders=None):
         """The thesis's arguments, each defaulting to `config`'s value; `builders` adds a
         report's network builders to the core's."""
-        given = dict(learning_rate=learning_rate, batch_size=batch_size,
-                     discount_factor=discount_factor)
-        self.config = config = (config or Config()).replace(
-            **{name: value for name, value in given.items() if value is not None})
+        self.config = config = (config or Config()).given(
+            learning_rate=learning_rate, batch_size=batch_size, discount_factor=discount_factor)
         self.total_action = int(total_action)
-        self.input_dimension = tuple(input_dimension or (config.frame_stack, config.frame_size,
-                                                         config.frame_size))
+        self.input_dimension = tuple(input_dimension or config.input_dims)
         self.input_dtype = tf.as_dtype(input_dtype)
         self.observation_bounds = observation_bounds
         self.builders = {**BUILDERS, **(builders or {})}

@@ -61,18 +61,18 @@ def find(name, reports):
         return CORE
     if name not in reports:
         raise UserError(f"settings of report {name!r}, which this command does not know; "
-                           f"known: {', '.join([CORE.name, *reports])}")
+                        f"known: {', '.join([CORE.name, *reports])}")
     entry = reports[name]
     return entry if isinstance(entry, Report) else entry()
-
 
 
 def find_preset(name, reports):
     """(report, preset config) for `--config name`: the core's presets, then the reports'."""
     if name in CORE.presets:
         return CORE, CORE.presets[name]
-    for report in map(lambda key: find(key, reports), reports):
+    found = [find(key, reports) for key in reports]
+    for report in found:
         if name in report.presets:
             return report, report.presets[name]
-    known = [*CORE.presets, *(p for key in reports for p in find(key, reports).presets)]
+    known = [*CORE.presets, *(p for report in found for p in report.presets)]
     raise UserError(f"--config {name}: unknown preset; choose one of {', '.join(known)}")

@@ -173,6 +173,7 @@ class Loop:
                 "replay_bytes_per_transition": agent.memory.nbytes / self.config.memory_size,
                 **ended}
 
+
 def train(agent, lanes, config, run, steps=0, episodes=0, callbacks=None, stop=None, seed=None,
           saved_game=None, learn_reward=clipped_reward):
     """Train for `steps` more env steps or `episodes` more games (or until max_episodes).

@@ -197,6 +197,11 @@ def test_the_car_settings_that_shape_its_network_are_fixed_on_load(car_run):
     for setting in ("dropout=0.5", "car_actions=12"):
         result = run_car("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set", setting)
         assert result.returncode == 2 and "network computes" in result.stderr, result.stderr
+    # main.py finds the car report by the name its checkpoint gives (its lazy table)
+    from tests.conftest import run_main
+    result = run_main("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set",
+                      "car_actions=12")
+    assert result.returncode == 2 and "car_actions: changes what" in result.stderr, result.stderr
 
 
 @pytest.mark.parametrize("args, fragment", [

@@ -35,6 +35,7 @@ def test_unset_settings_are_none_not_sentinels():
 @pytest.mark.parametrize("assignment, fragment", [
     ("seed=7", None),
     ("seed=-1", "must be at least 0, or none"),  # version 0.1's "draw one" is none now
+    ("seed=4294967296", "must be at most 4294967295, or none"),  # NumPy's seed range
     ("gradient_steps=-1", "must be greater than 0, or none"),
     ("eval_episodes=0", "must be greater than 0, or none"),
     ("crop_top=-1", "must be at least 0, or none"),
@@ -144,3 +145,8 @@ def test_a_report_checkpoint_needs_its_report(tmp_path, tiny_config):
         group.attrs["crc32"] = checkpoint._checksum(handle)
     with pytest.raises(UserError, match="report 'car_racing', which this command does not know"):
         checkpoint.inspect(path)
+
+    def broken_package():
+        raise ImportError("No module named 'car_racing'")
+    with pytest.raises(UserError, match="report's package cannot be imported .*car_racing"):
+        checkpoint.inspect(path, {"car_racing": broken_package})

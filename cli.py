@@ -309,7 +309,8 @@ def run(args, reports, default_preset="thesis"):
         agent = prepared_agent(args, report, config, meta, lanes, lanes.pipeline)
     stop = training.StopFlag().install()
     print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
-          f"{config.num_envs} env{'s' if config.num_envs > 1 else ''})", flush=True)
+          f"{config.num_envs} env{'s' if config.num_envs > 1 else ''}, "
+          f"{agent.networks.precision})", flush=True)
     eval_env = evaluation_env(report, config, run_dir, args.video) if config.eval_every else None
     try:
         summary = training.train(

@@ -51,7 +51,7 @@ class Config:
     target_network: bool = setting(True, "False: targets from the online net (DeepMellow)")
     normalize_inputs: bool = setting(False, "a layer maps the env's observation bounds to [-1, 1]", fixed=True)
     epochs: int = setting(1, "gradient steps on each sampled batch (thesis table 6.1, case B: 100)", above=0)
-    precision: str = setting("float32", "float32 | mixed_bfloat16", choices=("float32", "mixed_bfloat16"))
+    precision: str = setting("float32", "float32 | mixed_bfloat16 | auto: bfloat16 where the CPU (AMX, AVX512-BF16) or GPU has it", choices=("float32", "mixed_bfloat16", "auto"))
     jit_compile: bool = setting(False, "XLA for the training burst (faster for MLPs, slower for CNNs)")
     l2_regularization: float = setting(0.0, "L2 factor on the Q head's kernel (and a report network's)", minimum=0)
     lr_decay_rate: float = setting(1.0, "ExponentialDecay: lr * rate ** (training_step / decay_steps)", above=0)
@@ -199,7 +199,7 @@ PRESETS = {
     "nature": Config(
         env_id="ALE/MsPacman-v5", memory_size=1_000_000, learn_start=50_000, loss="huber",
         target_update_every=2_500, life_loss_terminal=True, eval_every=250_000,
-        eval_episodes=30, checkpoint_every=100_000,
+        eval_episodes=30, checkpoint_every=100_000, precision="auto",
     ),
     # A quick classic-control sanity run (tests, first contact with the tool).
     "cartpole": Config(

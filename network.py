@@ -11,6 +11,7 @@ import tensorflow as tf
 from keras import layers
 
 from config import Config
+from numpy_policy import NumpyPolicy
 
 
 def thesis_cnn(inputs, config):
@@ -53,6 +54,32 @@ def mlp(inputs, config):
 BUILDERS = {"thesis_cnn": thesis_cnn, "mlp": mlp}
 
 
+def compute_precision(setting):
+    """precision=auto: mixed_bfloat16 where the hardware multiplies in bfloat16 (a GPU of
+    compute capability 8.0 or later; a CPU with AMX or AVX512-BF16), float32 elsewhere."""
+    if setting != "auto":
+        return setting
+    return "mixed_bfloat16" if has_bfloat16() else "float32"
+
+
+def has_bfloat16():
+    gpus = tf.config.list_physical_devices("GPU")
+    if gpus:
+        details = tf.config.experimental.get_device_details(gpus[0])
+        return tuple(details.get("compute_capability", (0, 0))) >= (8, 0)
+    return bool(cpu_flags() & {"amx_bf16", "avx512_bf16"})
+
+
+def cpu_flags():
+    """The CPU's feature flags as Linux lists them; none elsewhere (float32 is then kept)."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            lines = [line for line in info if line.startswith("flags")]
+    except OSError:
+        return set()
+    return set(lines[0].split(":", 1)[1].split()) if lines else set()
+
+
 def input_normalization(inputs, bounds):
     """A Normalization layer mapping the observation box [low, high] to [-1, 1], so the saved
     model takes raw observations (fixed mean and variance: no weights, no adapt())."""
@@ -81,6 +108,8 @@ def q_head(x, total_action, config):
 
 
 class DeepQNetwork:
+    fuse_update = True  # the optimizer's update as one XLA kernel (bench_learner turns it off)
+
     def __init__(self, total_action, learning_rate=None, input_dimension=None, batch_size=None,
                  discount_factor=None, load_path=None, config=None, input_dtype="uint8",
                  observation_bounds=None, builders=None):
@@ -93,7 +122,8 @@ class DeepQNetwork:
         self.input_dtype = tf.as_dtype(input_dtype)
         self.observation_bounds = observation_bounds
         self.builders = {**BUILDERS, **(builders or {})}
-        keras.mixed_precision.set_global_policy(config.precision)
+        self.precision = compute_precision(config.precision)
+        keras.mixed_precision.set_global_policy(self.precision)
         self.model = self.build_network()
         self.target_model = self.build_network()
         self.optimizer = self._make_optimizer()
@@ -104,7 +134,7 @@ class DeepQNetwork:
         if load_path is not None:
             self.model.load_weights(load_path)
         self.update_target()
-        self.actor = NumpyPolicy.for_model(self.model, config)
+        self.actor = self._numpy_actor()
 
     def build_network(self):
         inputs = keras.Input(self.input_dimension, dtype=self.input_dtype.name, name="state")
@@ -136,6 +166,12 @@ class DeepQNetwork:
         self._forward = tf.function(lambda s: self.model(s, training=False),
                                     input_signature=[tf.TensorSpec(state[1:], self.input_dtype)])
         self._sync = tf.function(self._assign_target)
+        # The optimizer's update is a dozen elementwise passes over every weight; XLA fuses
+        # them into one (about 2 ms of a 21 ms CNN step here). The convolutions stay outside
+        # XLA, whose CPU convolutions are slow; with jit_compile the whole burst is XLA anyway.
+        apply = lambda grads: self.optimizer.apply(grads, self.model.trainable_variables)
+        fuse = self.fuse_update and not self.config.jit_compile
+        self._apply = tf.function(apply, jit_compile=True) if fuse else apply
 
     def trace(self):
         """Trace the compiled training burst and forward pass now, not inside their first call
@@ -177,8 +213,7 @@ class DeepQNetwork:
                 loss = self.loss_fn(y, tf.cast(q, tf.float32))
                 regular = self.model.losses
                 total = loss + tf.add_n(regular) if regular else loss
-            grads = tape.gradient(total, self.model.trainable_variables)
-            self.optimizer.apply(grads, self.model.trainable_variables)
+            self._apply(tape.gradient(total, self.model.trainable_variables))
         return loss
 
     def _train_burst(self, states, actions, rewards, next_states, terminals, discounts,
@@ -211,9 +246,7 @@ class DeepQNetwork:
                              next_states, terminals.astype(np.float32),
                              discounts.astype(np.float32), np.int64(self._sync_every()),
                              np.int64(done))
-        self.weights_changed = True
-        if self.actor is not None:
-            self.actor.refresh()
+        self._weights_changed()
         return losses.numpy()
 
     def _sync_every(self):
@@ -242,49 +275,16 @@ class DeepQNetwork:
     def set_weights(self, weights):
         """The online network's weights (and the NumPy actor's copy of them)."""
         self.model.set_weights(weights)
+        self._weights_changed()
+
+    def _weights_changed(self):
         self.weights_changed = True
         if self.actor is not None:
-            self.actor.refresh()
+            self.actor.stale = True
 
-
-class NumpyPolicy:
-    """The MLP's forward pass in NumPy from a copy of its weights: for a small network one act
-    costs microseconds, where a compiled TensorFlow call costs its dispatch overhead. Refreshed
-    after every training burst; bit-for-bit the model's function up to float rounding."""
-
-    def __init__(self, model, dueling):
-        self.model, self.dueling = model, dueling
-        names = [layer.name for layer in model.layers]
-        self.hidden = [model.get_layer(n) for n in names if n.startswith("hidden_")]
-        self.head = ([model.get_layer("value"), model.get_layer("advantage")] if dueling
-                     else [model.get_layer("q_values")])
-        self.norm = model.get_layer("normalize") if "normalize" in names else None
-        self.refresh()
-
-    @classmethod
-    def for_model(cls, model, config):
-        plain = (config.network == "mlp" and config.precision == "float32"
-                 and len(model.inputs[0].shape) == 2)
-        return cls(model, config.dueling) if plain else None
-
-    def refresh(self):
-        def weights(layer):
-            return layer.kernel.numpy(), layer.bias.numpy()
-        self.hidden_weights = [weights(layer) for layer in self.hidden]
-        self.head_weights = [weights(layer) for layer in self.head]
-        if self.norm is not None:
-            mean = np.asarray(self.norm.mean).reshape(-1)
-            self.shift, self.scale = mean, 1.0 / np.sqrt(np.asarray(self.norm.variance).reshape(-1))
-
-    def __call__(self, states):
-        x = np.asarray(states, dtype=np.float32)
-        if self.norm is not None:
-            x = ((x - self.shift) * self.scale).astype(np.float32)
-        for kernel, bias in self.hidden_weights:
-            x = np.maximum(x @ kernel + bias, 0.0)
-        if not self.dueling:
-            kernel, bias = self.head_weights[0]
-            return x @ kernel + bias
-        (vk, vb), (ak, ab) = self.head_weights
-        advantage = x @ ak + ab
-        return (x @ vk + vb) + advantage - advantage.mean(axis=1, keepdims=True)
+    def _numpy_actor(self):
+        """Acting in NumPy (numpy_policy.py) on a CPU-only machine; on a GPU the compiled
+        forward pass, which runs where the weights are."""
+        if tf.config.list_physical_devices("GPU"):
+            return None
+        return NumpyPolicy.for_model(self.model, self.config.dueling)

@@ -16,6 +16,7 @@ process as a user waits for it (start-up, imports, building, the loop, saving th
 Runs alternate, `--repeats` times; medians and ratios are printed.
 
     python bench/bench_atari.py --steps 3000 --repeats 3
+    python bench/bench_atari.py --steps 3000 --repeats 3 --train-every 1   # Atari-100k's regime
 """
 import argparse
 import json
@@ -35,10 +36,11 @@ OURS_SETTINGS = [f"epsilon={HELD_EPSILON}", f"epsilon_min={HELD_EPSILON}", "eval
                  "plot_every=0", "tensorboard=0", "checkpoint_every=1000000000", "save_replay=0"]
 
 
-def sb3_settings():
-    """SB3 DQN's keyword arguments, from the thesis preset: what SB3 receives."""
+def sb3_settings(train_every=None):
+    """SB3 DQN's keyword arguments, from the thesis preset (learning every `train_every` env
+    steps if given): what SB3 receives."""
     from config import preset
-    c = preset("thesis")
+    c = preset("thesis").given(train_every=train_every)
     return {
         "learning_rate": c.learning_rate, "buffer_size": c.memory_size,
         "learning_starts": c.learn_start, "batch_size": c.batch_size,
@@ -109,25 +111,26 @@ print(json.dumps({"forward": (time.perf_counter() - start) / 500}))
 """
 
 
-def ours(steps, extra):
+def ours(steps, extra, train_every):
     """`python main.py` as a user runs it, the thesis preset with the bench's settings."""
     with tempfile.TemporaryDirectory() as folder:
         summary, whole = timed_process(
             [sys.executable, str(ROOT / "main.py"), "--steps", str(steps), "--seed", "0",
-             "--run-dir", folder + "/run", "--json", "--set", *OURS_SETTINGS, *extra])
+             "--run-dir", folder + "/run", "--json", "--set", *OURS_SETTINGS,
+             f"train_every={train_every}", *extra])
     return {"loop": summary["loop_seconds"], "whole": whole,
             "bytes": summary["replay_bytes_per_transition"]}
 
 
-def sb3(python, steps):
+def sb3(python, steps, train_every):
     result, whole = timed_process([str(python), "-c", SB3_CODE, str(steps),
-                                   json.dumps(sb3_settings())])
+                                   json.dumps(sb3_settings(train_every))])
     return {**result, "whole": whole}
 
 
 VARIANTS = {  # name: extra --set values
     "ours, float32": [],
-    "ours, mixed_bfloat16": ["precision=mixed_bfloat16"],
+    "ours, precision=auto": ["precision=auto"],
     "ours, float32, Huber loss (SB3's)": ["loss=huber"],
 }
 
@@ -137,14 +140,16 @@ def main():
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-sb3", action="store_true")
+    parser.add_argument("--train-every", type=int, default=4,
+                        help="env steps per gradient step on both sides (1: the Atari-100k regime)")
     args = parser.parse_args()
     python = None if args.no_sb3 else ensure_sb3()
     results = {name: [] for name in [*VARIANTS, "sb3"]}
     for repeat in range(args.repeats):
         for name, extra in VARIANTS.items():
-            results[name].append(ours(args.steps, extra))
+            results[name].append(ours(args.steps, extra, args.train_every))
         if python:
-            results["sb3"].append(sb3(python, args.steps))
+            results["sb3"].append(sb3(python, args.steps, args.train_every))
         print(f"repeat {repeat + 1}: " + json.dumps({k: v[-1] for k, v in results.items() if v}),
               flush=True)
     forward = timed_process([sys.executable, "-c", FORWARD_CODE, str(ROOT)])[0]["forward"]
@@ -152,8 +157,9 @@ def main():
     def median(name, key):
         return statistics.median(r[key] for r in results[name]) if results[name] else None
     base_loop, base_whole = median("sb3", "loop"), median("sb3", "whole")
-    print(f"\nMs. Pac-Man, thesis settings, {args.steps} env steps, epsilon {HELD_EPSILON}, "
-          f"median of {args.repeats} ({os.cpu_count()} CPUs)")
+    print(f"\nMs. Pac-Man, thesis settings, a gradient step every {args.train_every} env steps, "
+          f"{args.steps} env steps, epsilon {HELD_EPSILON}, median of {args.repeats} "
+          f"({os.cpu_count()} CPUs)")
     print("| loop | learning loop steps/s | vs SB3 | whole process (s) | vs SB3 |")
     print("|---|---|---|---|---|")
     for name in results:

@@ -1,0 +1,188 @@
+"""The learner lever by lever: the CNN train step and the acting forward pass against the CPU's limit.
+
+Prints the machine's dense 2048x2048 matmul rate in float32 and bfloat16, each network's FLOPs
+per train step (counted from its layers: the online forward and backward, about 3 forwards,
+plus the target's forward on the next states, and with Double DQN the online one), and for
+each variant the median train step in ms with the fraction of the matmul limit it reaches;
+then the batch-1 forward pass, compiled TensorFlow against the NumPy actor. Every variant runs
+in a process of its own (precision and thread settings hold per process), the variants
+alternating over `--rounds` rounds; medians of the rounds are printed.
+
+    python bench/bench_learner.py --rounds 3
+"""
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+# name: (network, precision, fused optimizer update, Double DQN, process environment)
+VARIANTS = {
+    "thesis CNN, float32, unfused update (before)": ("thesis", "float32", False, False, {}),
+    "thesis CNN, float32": ("thesis", "float32", True, False, {}),
+    "thesis CNN, mixed_bfloat16, unfused update": ("thesis", "mixed_bfloat16", False, False, {}),
+    "thesis CNN, mixed_bfloat16": ("thesis", "mixed_bfloat16", True, False, {}),
+    "thesis CNN, float32, first conv as space-to-depth + 2x2": ("s2d", "float32", True, False, {}),
+    "thesis CNN, mixed_bfloat16, space-to-depth": ("s2d", "mixed_bfloat16", True, False, {}),
+    "thesis CNN, float32, 1 inter-op thread": ("thesis", "float32", True, False,
+                                               {"BENCH_INTER_OP": "1"}),
+    "thesis CNN, float32, oneDNN fpmath bf16": ("thesis", "float32", True, False,
+                                                {"ONEDNN_DEFAULT_FPMATH_MODE": "BF16"}),
+    "thesis CNN, mixed_bfloat16, Double DQN": ("thesis", "mixed_bfloat16", True, True, {}),
+    "car CNN (batch 64), float32": ("car", "float32", True, False, {}),
+    "car CNN (batch 64), mixed_bfloat16": ("car", "mixed_bfloat16", True, False, {}),
+}
+
+
+def space_to_depth_cnn(inputs, config):
+    """The thesis CNN with its 8x8/4 first convolution done as a 2x2/1 one over the 4x4 blocks
+    of the frames (21x21x64): the same function, from standard Keras layers."""
+    import keras
+    from keras import layers
+    channels, height, width = inputs.shape[1:]
+    x = layers.Reshape((channels, height // 4, 4, width // 4, 4))(inputs)
+    x = layers.Permute((2, 4, 3, 5, 1))(x)
+    x = layers.Reshape((height // 4, width // 4, 16 * channels))(x)
+    x = layers.Rescaling(1.0 / 255.0)(x)
+    init = keras.initializers.VarianceScaling(scale=2.0)
+    x = layers.Conv2D(32, 2, activation="relu", kernel_initializer=init)(x)
+    for filters, kernel, stride in ((64, 4, 2), (64, 3, 1)):
+        x = layers.Conv2D(filters, kernel, strides=stride, activation="relu",
+                          kernel_initializer=init)(x)
+    x = layers.Flatten()(x)
+    for units in config.hidden_units:
+        x = layers.Dense(units, activation="relu", kernel_initializer=init)(x)
+    return x
+
+
+def forward_flops(model):
+    """Multiply-adds x 2 of one sample's forward pass through the convolutions and dense layers."""
+    flops = 0
+    for layer in model.layers:
+        kind = type(layer).__name__
+        if kind == "Conv2D":
+            rows, cols, channels, filters = layer.kernel.shape
+            out = layer.output.shape
+            flops += 2 * out[1] * out[2] * filters * rows * cols * channels
+        elif kind == "Dense":
+            flops += 2 * layer.kernel.shape[0] * layer.kernel.shape[1]
+    return flops
+
+
+def build(network_name, precision, fused, double):
+    import car_racing
+    from car_racing.settings import PRESET as CAR
+    from config import preset
+    from network import DeepQNetwork
+    DeepQNetwork.fuse_update = fused
+    if network_name == "car":
+        config = CAR.replace(precision=precision, seed=0)
+        return DeepQNetwork(5, config=config, builders={"car_cnn": car_racing.car_cnn})
+    config = preset("thesis").replace(precision=precision, double_dqn=double, seed=0)
+    builders = {"thesis_cnn": space_to_depth_cnn} if network_name == "s2d" else None
+    return DeepQNetwork(9, config=config, builders=builders)
+
+
+def median_seconds(fn, calls, repeats=5):
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        times.append((time.perf_counter() - start) / calls)
+    return statistics.median(times)
+
+
+def child(name):
+    import numpy as np
+    import tensorflow as tf
+    if os.environ.get("BENCH_INTER_OP"):
+        tf.config.threading.set_inter_op_parallelism_threads(int(os.environ["BENCH_INTER_OP"]))
+    __import__("cli").quiet_tensorflow()
+    network_name, precision, fused, double, _ = VARIANTS[name]
+    net = build(network_name, precision, fused, double)
+    rng = np.random.default_rng(0)
+    size = net.config.batch_size
+    states = rng.integers(0, 256, (2, size, *net.input_dimension), dtype=np.uint8)
+    batch = (states[0], rng.integers(0, net.total_action, size),
+             rng.normal(size=size).astype(np.float32), states[1], np.zeros(size, np.float32))
+    for _ in range(5):
+        net.train(batch)
+    one = states[0][:1]
+    forwards = 5 if double else 4  # online forward + backward (~3) + the target (+ online) on s'
+    result = {"train": median_seconds(lambda: net.train(batch), 20),
+              "flops": forwards * size * forward_flops(net.model), "precision": net.precision}
+    if net.actor is not None:
+        net.predict(one)
+        result["forward_numpy"] = median_seconds(lambda: net.predict(one), 200)
+    net._forward(one)
+    result["forward_tf"] = median_seconds(lambda: net._forward(one).numpy(), 200)
+    print(json.dumps(result))
+
+
+def matmul_rates():
+    """GFLOP/s of a dense 2048x2048 matmul in float32 and bfloat16 (median of 20)."""
+    import tensorflow as tf
+    n, rates = 2048, {}
+    for dtype in ("float32", "bfloat16"):
+        a = tf.cast(tf.random.normal((n, n)), dtype)
+        product = tf.function(lambda x: tf.matmul(x, x))
+        product(a).numpy()
+        rates[dtype] = 2 * n ** 3 / median_seconds(lambda: product(a).numpy(), 5, 4) / 1e9
+    print(json.dumps(rates))
+
+
+def run_child(*args, env=None):
+    out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True,
+                         env={**os.environ, **(env or {})}, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--child", help=argparse.SUPPRESS)
+    parser.add_argument("--matmul", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        return child(args.child)
+    if args.matmul:
+        return matmul_rates()
+    rates, results = [], {name: [] for name in VARIANTS}
+    for round_ in range(args.rounds):
+        rates.append(run_child("--matmul"))
+        names = list(VARIANTS) if round_ % 2 == 0 else list(VARIANTS)[::-1]
+        for name in names:
+            results[name].append(run_child("--child", name, env=VARIANTS[name][4]))
+        print(f"round {round_ + 1} done", flush=True)
+    report(rates, results, args.rounds)
+
+
+def report(rates, results, rounds):
+    rate = {k: statistics.median(r[k] for r in rates) for k in ("float32", "bfloat16")}
+    print(f"\ndense 2048^2 matmul: {rate['float32']:.0f} GFLOP/s float32, "
+          f"{rate['bfloat16']:.0f} GFLOP/s bfloat16 ({os.cpu_count()} CPUs; medians of {rounds})")
+    print("| variant | GFLOP per step | train step (ms) | at matmul rate (ms) | of the limit "
+          "| forward, TF (ms) | forward, NumPy actor (ms) |")
+    print("|---|---|---|---|---|---|---|")
+    for name, runs in results.items():
+        def med(key):
+            values = [r[key] for r in runs if key in r]
+            return statistics.median(values) if values else None
+        flops, train = runs[0]["flops"], med("train")
+        limit = flops / (1e9 * rate["bfloat16" if "bfloat16" in runs[0]["precision"]
+                                    else "float32"])
+        numpy_forward = med("forward_numpy")
+        shown = f"{1e3 * numpy_forward:.2f}" if numpy_forward else "-"
+        print(f"| {name} | {flops / 1e9:.2f} | {1e3 * train:.1f} | {1e3 * limit:.1f} | "
+              f"{limit / train:.0%} | {1e3 * med('forward_tf'):.2f} | {shown} |")
+
+
+if __name__ == "__main__":
+    main()

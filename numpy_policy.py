@@ -1,0 +1,137 @@
+"""`NumpyPolicy`: the online network's forward pass in NumPy, for acting.
+
+A compiled TensorFlow call costs its dispatch and per-op overhead: about 1.5-2 ms for the
+thesis CNN at batch 1 on this CPU, of which the arithmetic is a few percent. The same layers
+in NumPy (each convolution one matrix product over a strided view of its input) take about
+0.5 ms. The policy reads a copy of the online weights, taken again on the first call after a
+training burst or a weight load (`stale`), and computes in float32 from the float32 weights
+(under mixed_bfloat16 those are the optimizer's master weights). It supports the layers the
+core's and the reports' builders use; for any other layer `for_model` returns None and the
+network acts through TensorFlow.
+"""
+import numpy as np
+from numpy.lib.stride_tricks import as_strided
+
+
+class Unsupported(Exception):
+    pass
+
+
+def _activation(layer):
+    name = getattr(layer.activation, "__name__", "")
+    if name not in ("relu", "linear"):
+        raise Unsupported(f"activation {name}")
+    return (lambda x: np.maximum(x, 0.0)) if name == "relu" else (lambda x: x)
+
+
+def convolve(x, kernel, bias, stride):
+    """A 'valid' Conv2D on channels-last x: one product of the im2col patches and the kernel."""
+    n, height, width, channels = x.shape
+    rows, cols, _, filters = kernel.shape
+    out_h, out_w = (height - rows) // stride + 1, (width - cols) // stride + 1
+    sn, sh, sw, sc = x.strides
+    patches = as_strided(x, (n, out_h, out_w, rows, cols, channels),
+                         (sn, sh * stride, sw * stride, sh, sw, sc), writeable=False)
+    out = patches.reshape(n * out_h * out_w, -1) @ kernel.reshape(-1, filters) + bias
+    return out.reshape(n, out_h, out_w, filters)
+
+
+def max_pool(x, size, padding):
+    """MaxPooling2D with pool = stride = size; 'same' pads the end with -inf, as TF does."""
+    n, height, width, channels = x.shape
+    if padding == "same":
+        pad_h, pad_w = -height % size, -width % size
+        x = np.pad(x, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), constant_values=-np.inf)
+    else:
+        x = x[:, :height - height % size, :width - width % size]
+    h, w = x.shape[1] // size, x.shape[2] // size
+    return x.reshape(n, h, size, w, size, channels).max(axis=(2, 4))
+
+
+def _weights(layer):
+    return tuple(np.asarray(w.numpy(), dtype=np.float32) for w in (layer.kernel, layer.bias))
+
+
+def _step(layer):
+    """(function of x and this layer's weights, whether it has weights) for one Keras layer."""
+    kind = type(layer).__name__
+    if kind in ("InputLayer", "Dropout"):
+        return lambda x, w: x
+    if kind == "Permute":
+        dims = (0, *layer.dims)
+        return lambda x, w: x.transpose(dims)
+    if kind == "Reshape":
+        shape = tuple(layer.target_shape)
+        return lambda x, w: x.reshape(len(x), *shape)
+    if kind == "Flatten":
+        return lambda x, w: x.reshape(len(x), -1)
+    if kind == "Rescaling":
+        scale, offset = np.float32(layer.scale), np.float32(layer.offset)
+        return lambda x, w: x.astype(np.float32) * scale + offset
+    if kind == "Normalization":
+        mean = np.asarray(layer.mean, np.float32).reshape(layer.input.shape[1:])
+        scale = (1.0 / np.sqrt(np.asarray(layer.variance, np.float64))).astype(np.float32)
+        scale = scale.reshape(mean.shape)
+        return lambda x, w: (x.astype(np.float32) - mean) * scale
+    if kind == "Dense" and layer.use_bias:
+        act = _activation(layer)
+        return lambda x, w: act(x @ w[0] + w[1])
+    if kind == "Conv2D" and _plain_conv(layer):
+        act, stride = _activation(layer), layer.strides[0]
+        return lambda x, w: act(convolve(x, w[0], w[1], stride))
+    if kind == "MaxPooling2D" and _plain_pool(layer):
+        size, padding = layer.pool_size[0], layer.padding
+        return lambda x, w: max_pool(x, size, padding)
+    raise Unsupported(kind)
+
+
+def _plain_conv(layer):
+    return (layer.padding == "valid" and layer.data_format == "channels_last" and layer.use_bias
+            and tuple(layer.dilation_rate) == (1, 1) and layer.groups == 1
+            and len(set(layer.strides)) == 1)
+
+
+def _plain_pool(layer):
+    return (layer.data_format == "channels_last" and len(set(layer.pool_size)) == 1
+            and tuple(layer.strides) == tuple(layer.pool_size))
+
+
+class NumpyPolicy:
+    """Q-values of a batch of states from the online model's layers, in NumPy."""
+
+    def __init__(self, model, dueling):
+        names = [layer.name for layer in model.layers]
+        head = ["value", "advantage"] if dueling else ["q_values"]
+        body = model.layers[:min(names.index(name) for name in head)]
+        self.steps = [(_step(layer), layer) for layer in body]
+        self.head = [model.get_layer(name) for name in head]
+        self.dueling = dueling
+        self.stale = True
+
+    @classmethod
+    def for_model(cls, model, dueling):
+        """The policy, or None where a layer has no NumPy step here."""
+        try:
+            return cls(model, dueling)
+        except Unsupported:
+            return None
+
+    def refresh(self):
+        self.weights = [_weights(layer) if hasattr(layer, "kernel") else None
+                        for _, layer in self.steps]
+        self.head_weights = [_weights(layer) for layer in self.head]
+        self.stale = False
+
+    def __call__(self, states):
+        if self.stale:
+            self.refresh()
+        x = np.asarray(states)
+        for (step, _), weights in zip(self.steps, self.weights):
+            x = step(x, weights)
+        x = np.asarray(x, dtype=np.float32)
+        if not self.dueling:
+            kernel, bias = self.head_weights[0]
+            return x @ kernel + bias
+        (vk, vb), (ak, ab) = self.head_weights
+        advantage = x @ ak + ab
+        return (x @ vk + vb) + advantage - advantage.mean(axis=1, keepdims=True)

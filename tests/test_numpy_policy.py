@@ -1,0 +1,89 @@
+"""The NumPy actor (numpy_policy.py) computes the online model's Q-values for each network the
+presets build, follows the weights after training and loads, and steps aside for a layer it
+has no NumPy step for. precision=auto picks bfloat16 only where the hardware has it."""
+import keras
+import numpy as np
+import pytest
+
+import network
+from car_racing import car_cnn
+from car_racing.settings import PRESET as CAR
+from config import preset
+from network import DeepQNetwork
+
+RNG = np.random.default_rng(0)
+
+
+def model_q(model, states):
+    """The Keras model's own Q-values, to float32 rounding."""
+    return pytest.approx(model(states).numpy(), rel=1e-5, abs=1e-5)
+
+
+def frames(net, n=3):
+    return RNG.integers(0, 256, (n, *net.input_dimension), dtype=np.uint8)
+
+
+@pytest.mark.parametrize("dueling", [False, True])
+def test_the_thesis_cnn_acts_in_numpy_as_the_model_computes(dueling):
+    config = preset("thesis").replace(frame_size=44, dueling=dueling, hidden_units=(32,))
+    net = DeepQNetwork(5, config=config)
+    states = frames(net)
+    assert net.actor is not None
+    assert net.predict(states) == model_q(net.model, states)
+    assert [net.predict(states[0])] == model_q(net.model, states[:1])  # one state
+
+
+def test_the_car_cnn_with_its_same_padded_pools_acts_in_numpy():
+    net = DeepQNetwork(5, config=CAR.replace(hidden_units=(16,)), builders={"car_cnn": car_cnn})
+    states = frames(net)
+    assert net.actor is not None
+    assert net.predict(states) == model_q(net.model, states)
+
+
+def test_a_normalized_mlp_acts_in_numpy():
+    net = DeepQNetwork(3, config=preset("mountain_car"), input_dimension=(2,),
+                       input_dtype="float32", observation_bounds=([-1.2, -0.07], [0.6, 0.07]))
+    states = np.array([[-0.5, 0.01], [0.4, -0.06]], np.float32)
+    assert net.predict(states) == model_q(net.model, states)
+
+
+def test_the_actor_follows_training_and_set_weights():
+    config = preset("thesis").replace(frame_size=44, hidden_units=(16,), learning_rate=0.01)
+    net = DeepQNetwork(4, config=config)
+    states = frames(net, 8)
+    before = net.predict(states)
+    net.train((states, RNG.integers(0, 4, 8), np.ones(8, np.float32), states,
+               np.zeros(8, np.float32)))
+    assert not np.allclose(net.predict(states), before)
+    assert net.predict(states) == model_q(net.model, states)
+    other = DeepQNetwork(4, config=config.replace(seed=1))
+    net.set_weights(other.model.get_weights())
+    assert net.predict(states) == model_q(other.model, states)
+
+
+def test_a_layer_without_a_numpy_step_acts_through_tensorflow():
+    def padded_cnn(inputs, config):  # a 'same'-padded convolution has no NumPy step here
+        x = keras.layers.Rescaling(1.0)(keras.layers.Reshape((*inputs.shape[1:], 1))(inputs))
+        x = keras.layers.Conv2D(4, 3, padding="same", activation="relu")(x)
+        return keras.layers.Flatten()(x)
+    config = preset("thesis").replace(frame_stack=1, frame_size=12, network="padded")
+    net = DeepQNetwork(3, config=config, builders={"padded": padded_cnn})
+    states = frames(net)
+    assert net.actor is None
+    assert net.predict(states) == pytest.approx(net.model(states).numpy(), rel=1e-5)
+
+
+@pytest.mark.parametrize("flags, expected", [(set(), "float32"), ({"avx2"}, "float32"),
+                                             ({"avx512_bf16"}, "mixed_bfloat16"),
+                                             ({"amx_bf16", "avx2"}, "mixed_bfloat16")])
+def test_auto_precision_follows_the_cpu_flags(monkeypatch, flags, expected):
+    monkeypatch.setattr(network, "cpu_flags", lambda: flags)
+    assert network.compute_precision("auto") == expected
+    assert network.compute_precision("float32") == "float32"
+
+
+def test_the_cpu_flags_are_read_from_linux():
+    flags = network.cpu_flags()
+    if not flags:
+        pytest.skip("no /proc/cpuinfo flags on this machine")
+    assert {"fpu", "sse2"} <= flags or "fp" in flags  # x86's baseline, or an ARM's

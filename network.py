@@ -11,7 +11,7 @@ import tensorflow as tf
 from keras import layers
 
 from config import Config
-from numpy_policy import NumpyPolicy
+from numpy_policy import NumpyPolicy, single_threaded_blas
 
 
 def thesis_cnn(inputs, config):
@@ -287,4 +287,7 @@ class DeepQNetwork:
         forward pass, which runs where the weights are."""
         if tf.config.list_physical_devices("GPU"):
             return None
-        return NumpyPolicy.for_model(self.model, self.config.dueling)
+        actor = NumpyPolicy.for_model(self.model, self.config.dueling)
+        if actor is not None:
+            single_threaded_blas()
+        return actor

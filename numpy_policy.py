@@ -9,8 +9,31 @@ training burst or a weight load (`stale`), and computes in float32 from the floa
 core's and the reports' builders use; for any other layer `for_model` returns None and the
 network acts through TensorFlow.
 """
+import ctypes
+import glob
+import os
+
 import numpy as np
 from numpy.lib.stride_tricks import as_strided
+
+BLAS_THREAD_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+                       "openblas_set_num_threads64_", "openblas_set_num_threads")
+
+
+def single_threaded_blas():
+    """One BLAS thread for the actor's small products. OpenBLAS's helper threads spin after
+    each product and, on a 2-core machine, starve the training step that follows: the Ms.
+    Pac-Man loop ran at 81-91 steps/s with NumPy's default 2 threads, 103-137 with one (TF's
+    forward pass instead: 106-116). Best effort: the OpenBLAS that NumPy's wheel bundles;
+    elsewhere (another BLAS, or none found) nothing changes. Returns whether it was set."""
+    folder = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
+    for path in glob.glob(os.path.join(folder, "*openblas*")):
+        library = ctypes.CDLL(path)
+        for name in BLAS_THREAD_SETTERS:
+            if hasattr(library, name):
+                getattr(library, name)(1)
+                return True
+    return False
 
 
 class Unsupported(Exception):

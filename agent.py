@@ -8,6 +8,7 @@ import numpy as np
 
 from config import Config
 from errors import TrainingError
+from learner import LearnerThread
 from network import DeepQNetwork
 from replay_memory import MultiLaneMemory, ReplayMemory
 
@@ -39,6 +40,9 @@ class Agent:
                                      load_path=load_path, config=config,
                                      input_dtype=np.dtype(frame_dtype).name,
                                      observation_bounds=observation_bounds, builders=builders)
+        threaded = config.learner_thread and not config.deterministic
+        self.learner = LearnerThread(self.networks) if (
+            threaded and self.networks.actor is not None) else None
 
     def _replay_memory(self, frame_dtype):
         config = self.config
@@ -116,11 +120,13 @@ class Agent:
         self.step_count += 1
         self.update_epsilon()
         if self._syncs_on("env_steps") and self.step_count % self.config.target_update_every == 0:
+            self.wait()
             self.networks.sync_if_changed()
 
     def episode_ended(self, episodes):
         """The run's `episodes`-th episode ended: the assignment's per-episode target sync."""
         if self._syncs_on("episodes") and episodes % self.config.target_update_every == 0:
+            self.wait()
             self.networks.sync_if_changed()
 
     def _syncs_on(self, unit):
@@ -132,10 +138,21 @@ class Agent:
 
     def learn(self, times=1):
         """`times` training steps, each on a fresh minibatch (thesis figure 5.20); returns
-        their losses. The target syncs on schedule when its interval counts training steps."""
-        losses = self.networks.train(self.sample_exp_batch(times), times, self.training_count)
+        their losses. The target syncs on schedule when its interval counts training steps.
+        With the learner thread (learner.py) the steps run in the background and this returns
+        the losses of the bursts that finished before it."""
+        batch, done = self.sample_exp_batch(times), self.training_count
         self.training_count += times
-        return losses
+        if self.learner is None:
+            return self.networks.train(batch, times, done)
+        self.learner.submit(batch, times, done)
+        return self.learner.take_losses()
+
+    def wait(self):
+        """Join the learner thread's burst in flight, if any: the networks are then settled
+        (to save, evaluate or sync them)."""
+        if self.learner is not None:
+            self.learner.wait()
 
     def gradient_steps_due(self):
         """Training steps owed after this env step: gradient_steps every train_every steps

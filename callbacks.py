@@ -39,6 +39,7 @@ def save_checkpoint(agent, run, config, path=None, with_replay=None, saved_game=
     """The agent and the run (and `saved_game`, the game in progress) to `path`,
     RUN/checkpoint.h5 by default; None, with the previous file intact, when the disk refuses."""
     with_replay = config.save_replay if with_replay is None else with_replay
+    agent.wait()
     try:
         return checkpoint.save(path or run.checkpoint_path, agent, run.state(), with_replay,
                                saved_game)

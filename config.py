@@ -50,6 +50,7 @@ class Config:
     mellowmax_omega: float = setting(10.0, "mellowmax: log(mean(exp(omega * q))) / omega", above=0)
     target_network: bool = setting(True, "False: targets from the online net (DeepMellow)")
     normalize_inputs: bool = setting(False, "a layer maps the env's observation bounds to [-1, 1]", fixed=True)
+    learner_thread: bool = setting(False, "train the owed gradient steps in a thread while the envs step and the agent acts on the weights before them (CPU runs, where it acts in NumPy); off under deterministic")
     epochs: int = setting(1, "gradient steps on each sampled batch (thesis table 6.1, case B: 100)", above=0)
     precision: str = setting("float32", "float32 | mixed_bfloat16 | auto: bfloat16 where the CPU (AMX, AVX512-BF16) or GPU has it", choices=("float32", "mixed_bfloat16", "auto"))
     jit_compile: bool = setting(False, "XLA for the training burst (faster for MLPs, slower for CNNs)")
@@ -199,7 +200,7 @@ PRESETS = {
     "nature": Config(
         env_id="ALE/MsPacman-v5", memory_size=1_000_000, learn_start=50_000, loss="huber",
         target_update_every=2_500, life_loss_terminal=True, eval_every=250_000,
-        eval_episodes=30, checkpoint_every=100_000, precision="auto",
+        eval_episodes=30, checkpoint_every=100_000, precision="auto", learner_thread=True,
     ),
     # A quick classic-control sanity run (tests, first contact with the tool).
     "cartpole": Config(

@@ -9,6 +9,7 @@ def evaluate(agent, env, pipeline, episodes=None, frames=None, stop=None, seed=N
     env step (an agent step, `frameskip` emulator frames). Returns mean, std, max, min (None when
     no game finished), the episodes played and their scores, and `complete`: False when a stop
     cut the test short, so its figures are not the test's result."""
+    agent.wait()  # the learner thread's burst in flight, if any: play its weights
     scores, used, cut = [], 0, False
 
     def budget_left():

@@ -238,6 +238,12 @@ class DeepQNetwork:
         other, trained in turn (each `epochs` times). When target_update_unit counts training
         steps, the target syncs inside the graph every target_update_every of them, counted
         from `done` already taken. Returns the losses, one per minibatch."""
+        losses = self.train_burst(batch, minibatches, done)
+        self.weights_updated()
+        return losses
+
+    def train_burst(self, batch, minibatches=1, done=0):
+        """`train` without telling the actor (the learner thread tells it when it joins)."""
         states, actions, rewards, next_states, terminals = (
             np.asarray(part).reshape(minibatches, -1, *np.shape(part)[1:]) for part in batch[:5])
         discounts = (np.asarray(batch[5]).reshape(minibatches, -1) if len(batch) > 5
@@ -246,7 +252,6 @@ class DeepQNetwork:
                              next_states, terminals.astype(np.float32),
                              discounts.astype(np.float32), np.int64(self._sync_every()),
                              np.int64(done))
-        self._weights_changed()
         return losses.numpy()
 
     def _sync_every(self):
@@ -275,9 +280,9 @@ class DeepQNetwork:
     def set_weights(self, weights):
         """The online network's weights (and the NumPy actor's copy of them)."""
         self.model.set_weights(weights)
-        self._weights_changed()
+        self.weights_updated()
 
-    def _weights_changed(self):
+    def weights_updated(self):
         self.weights_changed = True
         if self.actor is not None:
             self.actor.stale = True

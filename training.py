@@ -162,6 +162,7 @@ class Loop:
 
     def finish(self, loop_seconds):
         """The callbacks' last words (the final checkpoint first), then the summary."""
+        self.agent.wait()
         ended = {"last_eval": None}
         for callback in self.callbacks:
             ended.update(callback.on_end(self))

@@ -131,6 +131,7 @@ def sb3(python, steps, train_every):
 VARIANTS = {  # name: extra --set values
     "ours, float32": [],
     "ours, precision=auto": ["precision=auto"],
+    "ours, precision=auto, learner thread": ["precision=auto", "learner_thread=1"],
     "ours, float32, Huber loss (SB3's)": ["loss=huber"],
 }
 
@@ -140,13 +141,16 @@ def main():
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-sb3", action="store_true")
+    parser.add_argument("--variants", help="names of ours to run, separated by ; (all by default)")
     parser.add_argument("--train-every", type=int, default=4,
                         help="env steps per gradient step on both sides (1: the Atari-100k regime)")
     args = parser.parse_args()
     python = None if args.no_sb3 else ensure_sb3()
-    results = {name: [] for name in [*VARIANTS, "sb3"]}
+    chosen = args.variants.split(";") if args.variants else list(VARIANTS)
+    results = {name: [] for name in [*chosen, "sb3"]}
     for repeat in range(args.repeats):
-        for name, extra in VARIANTS.items():
+        for name in chosen:
+            extra = VARIANTS[name]
             results[name].append(ours(args.steps, extra, args.train_every))
         if python:
             results["sb3"].append(sb3(python, args.steps, args.train_every))
@@ -170,16 +174,18 @@ def main():
         ratios = ((f"{base_loop / loop:.2f}x", f"{base_whole / whole:.2f}x") if base_loop
                   else ("-", "-"))
         print(f"| {label} | {args.steps / loop:.1f} | {ratios[0]} | {whole:.1f} | {ratios[1]} |")
-    ours_bytes = results["ours, float32"][0]["bytes"]
+    ours_bytes = results[chosen[0]][0]["bytes"]
     print(f"\nreplay bytes per transition: ours {ours_bytes:,.0f}", end="")
     if results["sb3"]:
         sb3_bytes, optimized = results["sb3"][0]["bytes"], results["sb3"][0]["bytes_optimized"]
         print(f"; SB3 default {sb3_bytes:,.0f} ({sb3_bytes / ours_bytes:.1f}x ours); SB3 "
               f"optimize_memory_usage=True {optimized:,.0f} ({optimized / ours_bytes:.1f}x ours)")
     print("\nwhat still differs, and its cost (measured on our side):")
-    huber, mse = median("ours, float32, Huber loss (SB3's)", "loop"), median("ours, float32", "loop")
-    print(f"- loss: SB3 always uses Huber, the thesis MSE: our loop with Huber takes "
-          f"{100 * (huber / mse - 1):+.1f} % of the MSE loop's time")
+    huber_name, mse = "ours, float32, Huber loss (SB3's)", median(chosen[0], "loop")
+    if huber_name in chosen and "ours, float32" in chosen:
+        huber, plain = median(huber_name, "loop"), median("ours, float32", "loop")
+        print(f"- loss: SB3 always uses Huber, the thesis MSE: our loop with Huber takes "
+              f"{100 * (huber / plain - 1):+.1f} % of the MSE loop's time")
     learn_start = sb3_settings()["learning_starts"]
     cost = learn_start * (1 - HELD_EPSILON) * forward
     print(f"- SB3 acts at random for its first {learn_start} steps; ours pays a forward pass on "

@@ -74,21 +74,21 @@ def stack_rate(agent_steps):
     return rate
 
 
-def loop_command(num_envs, steps, seed, folder, memory=None):
+def loop_command(num_envs, steps, seed, folder, memory=None, extra=()):
     """`main.py --config car_racing` as the bench runs it: the preset's own replay memory
     (150,000) unless `memory` asks for another, no evaluations, plots or replay saving."""
-    extra = [f"memory_size={memory}"] if memory else []
+    extra = [*([f"memory_size={memory}"] if memory else []), *extra]
     return [sys.executable, str(ROOT / "main.py"), "--config", "car_racing",
             "--steps", str(1000 + steps), "--seed", str(seed), "--run-dir", str(folder),
             "--set", f"num_envs={num_envs}", "eval_every=0", "tensorboard=false", "plot_every=0",
             "save_replay=false", *extra]
 
 
-def loop_rate(num_envs, steps, seed, memory=None):
+def loop_rate(num_envs, steps, seed, memory=None, extra=()):
     """Agent steps/s of `main.py --config car_racing` after learning starts."""
     with tempfile.TemporaryDirectory() as folder:
-        result = subprocess.run(loop_command(num_envs, steps, seed, Path(folder) / "run", memory),
-                                capture_output=True, text=True)
+        result = subprocess.run(loop_command(num_envs, steps, seed, Path(folder) / "run", memory,
+                                             extra), capture_output=True, text=True)
         if result.returncode:
             raise SystemExit(result.stderr[-2000:])
         with open(Path(folder) / "run" / "log.csv") as handle:
@@ -103,10 +103,12 @@ def main():
     parser.add_argument("--steps", type=int, default=2000, help="timed agent steps per run")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--memory", type=int, help="also time 2 envs with this replay size")
+    parser.add_argument("--thread", action="store_true",
+                        help="also time 2 envs with learner_thread=1")
     args = parser.parse_args()
     raw = [raw_env_rate(600) for _ in range(args.repeats)]
     stack = [stack_rate(300) for _ in range(args.repeats)]
-    loops = {1: [], 2: [], "memory": []}
+    loops = {1: [], 2: [], "memory": [], "thread": []}
     for repeat in range(args.repeats):
         for num_envs in (1, 2):
             loops[num_envs].append(loop_rate(num_envs, args.steps, repeat))
@@ -116,6 +118,10 @@ def main():
             loops["memory"].append(loop_rate(2, args.steps, repeat, args.memory))
             print(f"  run {repeat + 1}, 2 envs, memory {args.memory:,}: "
                   f"{loops['memory'][-1]:.1f} agent steps/s", flush=True)
+        if args.thread:
+            loops["thread"].append(loop_rate(2, args.steps, repeat, extra=["learner_thread=1"]))
+            print(f"  run {repeat + 1}, 2 envs, learner thread: "
+                  f"{loops['thread'][-1]:.1f} agent steps/s", flush=True)
     raw_rate = statistics.median(raw)
     print("\n| what | agent steps/s | env frames/s | vs raw env |\n|---|---|---|---|")
     print(f"| raw CarRacing-v3, every frame rendered, the preset's actions | "
@@ -126,6 +132,9 @@ def main():
     if args.memory:
         rows.append((f"full loop, 2 envs, learning, memory {args.memory:,}",
                      statistics.median(loops["memory"])))
+    if args.thread:
+        rows.append(("full loop, 2 envs, learning, learner_thread=1",
+                     statistics.median(loops["thread"])))
     for name, rate in rows:
         print(f"| {name} | {rate:.1f} | {3 * rate:.0f} | {3 * rate / raw_rate:.2f}x |")
     print(f"\n2 envs vs 1 env (full loop): {statistics.median(loops[2]) / statistics.median(loops[1]):.2f}x")

@@ -1,10 +1,10 @@
 """Classic control, the full loop side by side with Stable-Baselines3's DQN, in one run.
 
 Both train with rl-baselines3-zoo's DQN settings (the `*_zoo` presets) on the same env, seed and
-step budget, with no evaluation during training; then each plays 100 test episodes with epsilon
-0 and saves its model. Two timers: the learning loop alone (SB3's `model.learn`, our `train`'s
-loop) and the whole process as a user waits for it (start-up, imports, the loop, the test, the
-save). Printed: steps/s, wall times, the test's mean ± std, and the ratios to SB3.
+step budget, with no evaluation during training; then each plays one test at epsilon 0
+(`--test-episodes`, 20 by default) and saves its model. Two timers: the learning loop alone
+(SB3's `model.learn`, our `train`'s loop) and the whole process as a user waits for it
+(start-up, imports, the loop, the test, the save). Printed: steps/s, wall times, the test's mean ± std, and the ratios to SB3.
 The assignment preset (`mountain_car`, the 2-32-32-3 network) runs beside them with its own
 settings. Medians over `--repeats`; runs alternate ours / SB3.
 
@@ -29,21 +29,21 @@ CASES = {  # name: (our preset, SB3 env id); SB3 takes the zoo block from our pr
 }
 
 OURS_SETTINGS = ["eval_every=0", "plot_every=0", "save_replay=0", "checkpoint_every=1000000000",
-                 "final_eval_episodes=100", "tensorboard=0"]
+                 "tensorboard=0"]
 
 SB3 = r"""
 import json, sys, tempfile, time
 import gymnasium as gym, numpy as np, torch, stable_baselines3
 from stable_baselines3 import DQN
 from stable_baselines3.common.evaluation import evaluate_policy
-env_id, seed, zoo = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
+env_id, seed, zoo, episodes = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3]), int(sys.argv[4])
 steps = zoo.pop("n_timesteps")
 model = DQN("MlpPolicy", gym.make(env_id), seed=seed, verbose=0,
             policy_kwargs={"net_arch": [256, 256]}, **zoo)
 start = time.perf_counter()
 model.learn(total_timesteps=steps)
 loop = time.perf_counter() - start
-mean, std = evaluate_policy(model, gym.make(env_id), n_eval_episodes=100, deterministic=True)
+mean, std = evaluate_policy(model, gym.make(env_id), n_eval_episodes=episodes, deterministic=True)
 model.save(tempfile.mkdtemp() + "/model")
 print(json.dumps({"loop": loop, "mean": float(mean), "std": float(std),
                   "torch": torch.__version__, "sb3": stable_baselines3.__version__}))
@@ -63,20 +63,22 @@ def zoo_block(preset_name):
             "exploration_final_eps": c.epsilon_min}
 
 
-def ours(preset_name, seed):
-    """`python main.py --config PRESET` as a user runs it: training, then the 100-episode test."""
+def ours(preset_name, seed, episodes):
+    """`python main.py --config PRESET` as a user runs it: training, then the test."""
     from config import PRESETS
     with tempfile.TemporaryDirectory() as folder:
         summary, whole = timed_process(
             [sys.executable, str(ROOT / "main.py"), "--config", preset_name, "--seed", str(seed),
-             "--run-dir", folder + "/run", "--json", "--set", *OURS_SETTINGS])
+             "--run-dir", folder + "/run", "--json", "--set", *OURS_SETTINGS,
+             f"final_eval_episodes={episodes}"])
     test = summary["final_eval"]
     return {"steps": PRESETS[preset_name].max_steps, "loop": summary["loop_seconds"],
             "whole": whole, "mean": test["mean"], "std": test["std"]}
 
 
-def sb3(python, env_id, seed, block):
-    result, whole = timed_process([str(python), "-c", SB3, env_id, str(seed), json.dumps(block)])
+def sb3(python, env_id, seed, block, episodes):
+    result, whole = timed_process([str(python), "-c", SB3, env_id, str(seed), json.dumps(block),
+                                   str(episodes)])
     return {**result, "steps": block["n_timesteps"], "whole": whole}
 
 
@@ -86,6 +88,8 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--no-sb3", action="store_true")
+    parser.add_argument("--test-episodes", type=int, default=20,
+                        help="the one test at the end, both sides (epsilon 0)")
     args = parser.parse_args()
     sys.path.insert(0, str(ROOT))
     python = None if args.no_sb3 else ensure_sb3()
@@ -94,14 +98,15 @@ def main():
         preset_name, sb3_env = CASES[name]
         runs = {"ours": [], "sb3": []}
         for repeat in range(args.repeats):
-            runs["ours"].append(ours(preset_name, args.seed))
+            runs["ours"].append(ours(preset_name, args.seed, args.test_episodes))
             if python and sb3_env:
-                runs["sb3"].append(sb3(python, sb3_env, args.seed, zoo_block(preset_name)))
+                runs["sb3"].append(sb3(python, sb3_env, args.seed, zoo_block(preset_name),
+                                       args.test_episodes))
             print(f"{name} repeat {repeat + 1}: " + json.dumps(
                 {k: v[-1] for k, v in runs.items() if v}), flush=True)
         rows.append((name, preset_name, runs))
     print(f"\nseed {args.seed}, median of {args.repeats} ({os.cpu_count()} CPUs); "
-          f"test: 100 episodes, epsilon 0")
+          f"test: {args.test_episodes} episodes, epsilon 0")
     print("| case | loop | steps/s (learning loop) | vs SB3 | whole process (s) | vs SB3 | "
           "test of each repeat |")
     print("|---|---|---|---|---|---|---|")

@@ -46,6 +46,9 @@ def test_sb3_receives_the_thesis_settings_on_ms_pacman():
     assert (settings["clip_rewards"], settings["frame_stack"], settings["frame_size"]) == (
         True, 4, 84)
     assert settings["exploration_initial_eps"] == settings["exploration_final_eps"] == 0.1
+    every_step = bench_atari.sb3_settings(train_every=1)  # the Atari-100k regime, both sides
+    assert (every_step["train_freq"], every_step["gradient_steps"],
+            every_step["target_update_interval"]) == (1, 1, 500)
 
 
 def test_the_car_racing_loop_runs_the_presets_own_memory(tmp_path):

@@ -1,0 +1,45 @@
+"""`LearnerThread`: the gradient steps owed, trained in a background thread while the loop
+acts and steps the envs. TensorFlow releases the GIL while a compiled call runs, so the
+training burst and the NumPy actor, the emulator and the replay's bookkeeping share the
+cores instead of taking turns.
+
+The agent samples each burst's minibatches itself, in order, and hands them over; the thread
+only runs `DeepQNetwork.train_burst`. `wait` joins the burst in flight and refreshes the
+actor's copy of the weights: until then the agent acts on the weights from before the burst
+(acting one burst behind, as an actor-learner split does). Everything else that touches the
+networks (target syncs, checkpoints, evaluations) waits first. Runs with `deterministic`
+never use it: their order of operations is the sequential one.
+"""
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+
+class LearnerThread:
+    def __init__(self, networks):
+        self.networks = networks
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="learner")
+        self.running = None
+        self.finished = []
+
+    def submit(self, batch, minibatches, done):
+        """Train `batch` in the thread, once the burst before it has finished."""
+        self.wait()
+        self.running = self.pool.submit(self.networks.train_burst, batch, minibatches, done)
+
+    def wait(self):
+        """Join the burst in flight (its error, if any, is raised here) and act on its weights
+        from now on."""
+        if self.running is None:
+            return
+        running, self.running = self.running, None
+        self.finished.append(running.result())
+        self.networks.weights_updated()
+        if self.networks.actor is not None:
+            self.networks.actor.refresh()
+
+    def take_losses(self):
+        """The losses of the bursts finished since the last call, in order."""
+        losses = np.concatenate(self.finished) if self.finished else np.zeros(0, np.float32)
+        self.finished = []
+        return losses

@@ -1,0 +1,87 @@
+"""The learner thread (learner.py): the same gradient steps as the sequential loop, networks
+settled before anything reads them, errors raised in the loop, and never under deterministic."""
+import numpy as np
+import pytest
+
+import training
+from callbacks import save_checkpoint
+from conftest import make_agent, training_parts
+from config import preset
+
+
+def cartpole(**changes):
+    return preset("cartpole").replace(hidden_units=(16,), memory_size=2_000, learn_start=100,
+                                      train_every=4, seed=0, tensorboard=False, **changes)
+
+
+def trained(tmp_path, name, steps=600, **changes):
+    config = cartpole(**changes)
+    agent, lanes, run = training_parts(config, tmp_path / name)
+    summary = training.train(agent, lanes, config, run, steps=steps)
+    return agent, summary
+
+
+def test_the_thread_trains_the_same_gradient_steps_and_settles_at_the_end(tmp_path):
+    sequential, _ = trained(tmp_path, "sequential")
+    threaded, summary = trained(tmp_path, "threaded", learner_thread=True)
+    assert sequential.learner is None and threaded.learner is not None
+    assert threaded.training_count == sequential.training_count == (600 - 100) // 4 + 1
+    assert summary["training_count"] == threaded.training_count
+    assert threaded.learner.running is None  # joined when the loop ended
+    states = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
+    model = threaded.networks.model(states).numpy()
+    assert threaded.networks.predict(states) == pytest.approx(model, rel=1e-5, abs=1e-5)
+    moved = [not np.allclose(a, b) for a, b in zip(threaded.networks.model.get_weights(),
+                                                   sequential.networks.model.get_weights())]
+    assert any(moved)  # it trained (acting one burst behind, so not the same weights)
+
+
+def test_the_loop_joins_the_thread_when_it_ends_without_callbacks(tmp_path):
+    config = cartpole(learner_thread=True)
+    agent, lanes, run = training_parts(config, tmp_path / "run")
+    training.train(agent, lanes, config, run, steps=300, callbacks=[])
+    assert agent.learner.running is None and agent.training_count == (300 - 100) // 4 + 1
+
+
+def test_deterministic_runs_never_use_the_thread():
+    agent = make_agent(cartpole(learner_thread=True, deterministic=True))
+    assert agent.learner is None
+
+
+def fill(agent, count=200):
+    rng = np.random.default_rng(1)
+    for i in range(count):
+        agent.store_transition(rng.normal(size=4).astype(np.float32), i % 2, 1.0,
+                               rng.normal(size=4).astype(np.float32), i % 20 == 19)
+
+
+def test_a_checkpoint_waits_for_the_burst_in_flight(tmp_path):
+    import checkpoint
+    from run_folder import Run
+    config = cartpole(learner_thread=True, batch_size=32)
+    agent = make_agent(config)
+    fill(agent)
+    agent.learn(50)  # a burst of 50 gradient steps, in flight
+    (tmp_path / "run").mkdir()
+    run = Run(tmp_path / "run", tensorboard=False)
+    path = save_checkpoint(agent, run, config)
+    assert agent.learner.running is None
+    restored = make_agent(config)
+    checkpoint.restore(path, restored, checkpoint.inspect(path)[0])
+    for saved, live in zip(restored.networks.model.get_weights(),
+                           agent.networks.model.get_weights()):
+        assert np.array_equal(saved, live)
+    assert restored.training_count == agent.training_count == 50
+    assert len(agent.learn(1)) == 50  # the finished burst's losses come with the next call
+    assert len(agent.learn(2)) == 1  # each burst joined before the next: none is lost
+    agent.wait()
+    assert len(agent.learner.take_losses()) == 2 and agent.training_count == 53
+
+
+def test_an_error_in_the_thread_is_raised_where_the_loop_waits():
+    agent = make_agent(cartpole(learner_thread=True))
+    bad = (np.zeros((8, 3), np.float32), np.zeros(8), np.zeros(8), np.zeros((8, 3)), np.zeros(8))
+    agent.learner.submit(bad, 1, 0)  # 3 state features for a network of 4
+    with pytest.raises(Exception):
+        agent.wait()
+    assert agent.learner.running is None

@@ -154,6 +154,10 @@ class Agent:
         if self.learner is not None:
             self.learner.wait()
 
+    def take_losses(self):
+        """The losses of the learner thread's bursts joined since `learn` last returned them."""
+        return self.learner.take_losses() if self.learner else np.zeros(0, np.float32)
+
     def gradient_steps_due(self):
         """Training steps owed after this env step: gradient_steps every train_every steps
         once learn_start transitions are stored (or the memory is full: episode ends take

@@ -115,6 +115,7 @@ class Evaluations(Callback):
             self.evaluate(loop)
 
     def evaluate(self, loop):
+        loop.settle()
         agent, config = loop.agent, loop.config
         rng_state = agent.test_rng.bit_generator.state
         print(f"Evaluating at step {agent.step_count:,}", flush=True)

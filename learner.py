@@ -14,17 +14,23 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from errors import TrainingError
+
 
 class LearnerThread:
     def __init__(self, networks):
         self.networks = networks
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="learner")
-        self.running = None
+        self.running, self.trained_to = None, 0
         self.finished = []
 
     def submit(self, batch, minibatches, done):
         """Train `batch` in the thread, once the burst before it has finished."""
         self.wait()
+        actor = self.networks.actor
+        if actor is not None and actor.stale:
+            actor.refresh()  # now: never from weights a burst is changing
+        self.trained_to = done + minibatches
         self.running = self.pool.submit(self.networks.train_burst, batch, minibatches, done)
 
     def wait(self):
@@ -33,7 +39,13 @@ class LearnerThread:
         if self.running is None:
             return
         running, self.running = self.running, None
-        self.finished.append(running.result())
+        losses = running.result()
+        if not np.isfinite(losses).all():  # raised before anything saves these weights
+            raise TrainingError(
+                f"non-finite loss ({float(losses[~np.isfinite(losses)][0])}) by training step "
+                f"{self.trained_to:,}; the last good checkpoint is kept (try a lower "
+                f"learning_rate)")
+        self.finished.append(losses)
         self.networks.weights_updated()
         if self.networks.actor is not None:
             self.networks.actor.refresh()

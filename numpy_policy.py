@@ -5,9 +5,11 @@ thesis CNN at batch 1 on this CPU, of which the arithmetic is a few percent. The
 in NumPy (each convolution one matrix product over a strided view of its input) take about
 0.5 ms. The policy reads a copy of the online weights, taken again on the first call after a
 training burst or a weight load (`stale`), and computes in float32 from the float32 weights
-(under mixed_bfloat16 those are the optimizer's master weights). It supports the layers the
-core's and the reports' builders use; for any other layer `for_model` returns None and the
-network acts through TensorFlow.
+(under mixed_bfloat16 those are the optimizer's master weights, so it acts on the same
+network within bfloat16's rounding of what the model computes, up to about 2 % of the
+Q-values, where a GPU run acts in bfloat16). It supports the layers the core's and the
+reports' builders use, checked once against the model; for any other layer or a mismatch
+`for_model` returns None and the network acts through TensorFlow.
 """
 import ctypes
 import glob
@@ -59,12 +61,18 @@ def convolve(x, kernel, bias, stride):
     return out.reshape(n, out_h, out_w, filters)
 
 
+def _same_padding(length, size):
+    """TF's 'same' padding for pool = stride = size: (before, after), the odd one after."""
+    total = max((-(-length // size) - 1) * size + size - length, 0)
+    return total // 2, total - total // 2
+
+
 def max_pool(x, size, padding):
-    """MaxPooling2D with pool = stride = size; 'same' pads the end with -inf, as TF does."""
+    """MaxPooling2D with pool = stride = size; 'same' pads with -inf where TF pads."""
     n, height, width, channels = x.shape
     if padding == "same":
-        pad_h, pad_w = -height % size, -width % size
-        x = np.pad(x, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), constant_values=-np.inf)
+        x = np.pad(x, ((0, 0), _same_padding(height, size), _same_padding(width, size), (0, 0)),
+                   constant_values=-np.inf)
     else:
         x = x[:, :height - height % size, :width - width % size]
     h, w = x.shape[1] // size, x.shape[2] // size
@@ -86,15 +94,15 @@ def _step(layer):
     if kind == "Reshape":
         shape = tuple(layer.target_shape)
         return lambda x, w: x.reshape(len(x), *shape)
-    if kind == "Flatten":
+    if kind == "Flatten" and layer.data_format == "channels_last":
         return lambda x, w: x.reshape(len(x), -1)
     if kind == "Rescaling":
         scale, offset = np.float32(layer.scale), np.float32(layer.offset)
         return lambda x, w: x.astype(np.float32) * scale + offset
-    if kind == "Normalization":
+    if kind == "Normalization" and not layer.invert and tuple(layer.axis) == (-1,):
         mean = np.asarray(layer.mean, np.float32).reshape(layer.input.shape[1:])
-        scale = (1.0 / np.sqrt(np.asarray(layer.variance, np.float64))).astype(np.float32)
-        scale = scale.reshape(mean.shape)
+        deviation = np.maximum(np.sqrt(np.asarray(layer.variance, np.float64)), 1e-7)  # Keras's floor
+        scale = (1.0 / deviation).astype(np.float32).reshape(mean.shape)
         return lambda x, w: (x.astype(np.float32) - mean) * scale
     if kind == "Dense" and layer.use_bias:
         act = _activation(layer)
@@ -119,6 +127,18 @@ def _plain_pool(layer):
             and tuple(layer.strides) == tuple(layer.pool_size))
 
 
+def body_layers(model):
+    return [layer for layer in model.layers if hasattr(layer, "kernel")]
+
+
+def _probe_states(model):
+    shape, dtype = (3, *model.inputs[0].shape[1:]), model.inputs[0].dtype
+    rng = np.random.default_rng(0)
+    if "int" in str(dtype):
+        return rng.integers(0, 256, shape).astype(dtype)
+    return rng.normal(size=shape).astype(dtype)
+
+
 class NumpyPolicy:
     """Q-values of a batch of states from the online model's layers, in NumPy."""
 
@@ -126,6 +146,9 @@ class NumpyPolicy:
         names = [layer.name for layer in model.layers]
         head = ["value", "advantage"] if dueling else ["q_values"]
         body = model.layers[:min(names.index(name) for name in head)]
+        for previous, layer in zip(body, body[1:]):
+            if layer.input is not previous.output:  # the steps run as one chain, in order
+                raise Unsupported(f"{layer.name} is not fed by {previous.name}")
         self.steps = [(_step(layer), layer) for layer in body]
         self.head = [model.get_layer(name) for name in head]
         self.dueling = dueling
@@ -133,11 +156,19 @@ class NumpyPolicy:
 
     @classmethod
     def for_model(cls, model, dueling):
-        """The policy, or None where a layer has no NumPy step here."""
+        """The policy, or None where a layer has no NumPy step here or, checked once on random
+        states, its Q-values are not the model's (within bfloat16's rounding under
+        mixed_bfloat16, where the model computes in bfloat16 and the policy in float32)."""
         try:
-            return cls(model, dueling)
-        except Unsupported:
+            policy = cls(model, dueling)
+        except (Unsupported, AttributeError, ValueError):  # (a layer called more than once)
             return None
+        probe = _probe_states(model)
+        expected, got = np.asarray(model(probe, training=False), np.float32), policy(probe)
+        tolerance = 1e-4 if model.layers[-1].compute_dtype == "float32" and all(
+            layer.compute_dtype == "float32" for layer in body_layers(model)) else 5e-2
+        scale = float(np.abs(expected).max()) + 1e-3
+        return policy if np.abs(got - expected).max() <= tolerance * scale else None
 
     def refresh(self):
         self.weights = [_weights(layer) if hasattr(layer, "kernel") else None

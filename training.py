@@ -114,6 +114,7 @@ class Loop:
                 if step.ended:
                     self.end_game(lane, game, step)
             self.notify("between_steps")
+        self.settle()
         # the games still in progress are not logged: lane 0's goes on in a resumed run
         return self.finish(time.perf_counter() - started)
 
@@ -148,6 +149,15 @@ class Loop:
             return
         losses = self.agent.learn(self.owed)
         self.owed = 0
+        self.credit(losses)
+
+    def settle(self):
+        """The learner thread's burst in flight joined, its losses given to the games in
+        progress (before a checkpoint saves them, an evaluation plays, or the loop ends)."""
+        self.agent.wait()
+        self.credit(self.agent.take_losses())
+
+    def credit(self, losses):
         if not np.isfinite(losses).all():
             raise TrainingError(
                 f"non-finite loss ({float(losses[~np.isfinite(losses)][0])}) at step "
@@ -162,7 +172,6 @@ class Loop:
 
     def finish(self, loop_seconds):
         """The callbacks' last words (the final checkpoint first), then the summary."""
-        self.agent.wait()
         ended = {"last_eval": None}
         for callback in self.callbacks:
             ended.update(callback.on_end(self))

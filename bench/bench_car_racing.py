@@ -103,12 +103,12 @@ def main():
     parser.add_argument("--steps", type=int, default=2000, help="timed agent steps per run")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--memory", type=int, help="also time 2 envs with this replay size")
-    parser.add_argument("--thread", action="store_true",
-                        help="also time 2 envs with learner_thread=1")
+    parser.add_argument("--also", nargs="+", metavar="SETTING",
+                        help="also time 2 envs with these settings (e.g. learner_thread=1)")
     args = parser.parse_args()
     raw = [raw_env_rate(600) for _ in range(args.repeats)]
     stack = [stack_rate(300) for _ in range(args.repeats)]
-    loops = {1: [], 2: [], "memory": [], "thread": []}
+    loops = {1: [], 2: [], "memory": [], "also": []}
     for repeat in range(args.repeats):
         for num_envs in (1, 2):
             loops[num_envs].append(loop_rate(num_envs, args.steps, repeat))
@@ -118,10 +118,10 @@ def main():
             loops["memory"].append(loop_rate(2, args.steps, repeat, args.memory))
             print(f"  run {repeat + 1}, 2 envs, memory {args.memory:,}: "
                   f"{loops['memory'][-1]:.1f} agent steps/s", flush=True)
-        if args.thread:
-            loops["thread"].append(loop_rate(2, args.steps, repeat, extra=["learner_thread=1"]))
-            print(f"  run {repeat + 1}, 2 envs, learner thread: "
-                  f"{loops['thread'][-1]:.1f} agent steps/s", flush=True)
+        if args.also:
+            loops["also"].append(loop_rate(2, args.steps, repeat, extra=args.also))
+            print(f"  run {repeat + 1}, 2 envs, {' '.join(args.also)}: "
+                  f"{loops['also'][-1]:.1f} agent steps/s", flush=True)
     raw_rate = statistics.median(raw)
     print("\n| what | agent steps/s | env frames/s | vs raw env |\n|---|---|---|---|")
     print(f"| raw CarRacing-v3, every frame rendered, the preset's actions | "
@@ -132,9 +132,9 @@ def main():
     if args.memory:
         rows.append((f"full loop, 2 envs, learning, memory {args.memory:,}",
                      statistics.median(loops["memory"])))
-    if args.thread:
-        rows.append(("full loop, 2 envs, learning, learner_thread=1",
-                     statistics.median(loops["thread"])))
+    if args.also:
+        rows.append((f"full loop, 2 envs, learning, {' '.join(args.also)}",
+                     statistics.median(loops["also"])))
     for name, rate in rows:
         print(f"| {name} | {rate:.1f} | {3 * rate:.0f} | {3 * rate / raw_rate:.2f}x |")
     print(f"\n2 envs vs 1 env (full loop): {statistics.median(loops[2]) / statistics.median(loops[1]):.2f}x")

@@ -9,6 +9,7 @@ in a process of its own (precision and thread settings hold per process), the va
 alternating over `--rounds` rounds; medians of the rounds are printed.
 
     python bench/bench_learner.py --rounds 3
+    python bench/bench_learner.py --profile "thesis CNN, mixed_bfloat16"   # where it goes
 """
 import argparse
 import json
@@ -126,6 +127,49 @@ def child(name):
     print(json.dumps(result))
 
 
+def profile(name, steps=20):
+    """Where one train step's time goes: TensorFlow's profiler over `steps` steps, the kernel
+    time of each op type per step (two threads run kernels side by side, so the sum exceeds the
+    wall time)."""
+    import collections
+    import glob
+    import tempfile
+    import numpy as np
+    import tensorflow as tf
+    from tensorflow.tsl.profiler.protobuf import xplane_pb2
+    __import__("cli").quiet_tensorflow()
+    network_name, precision, fused, double, _ = VARIANTS[name]
+    net = build(network_name, precision, fused, double)
+    rng = np.random.default_rng(0)
+    size = net.config.batch_size
+    states = rng.integers(0, 256, (2, size, *net.input_dimension), dtype=np.uint8)
+    batch = (states[0], rng.integers(0, net.total_action, size),
+             rng.normal(size=size).astype(np.float32), states[1], np.zeros(size, np.float32))
+    for _ in range(5):
+        net.train(batch)
+    folder = tempfile.mkdtemp()
+    tf.profiler.experimental.start(folder)
+    start = time.perf_counter()
+    for _ in range(steps):
+        net.train(batch)
+    wall = (time.perf_counter() - start) / steps
+    tf.profiler.experimental.stop()
+    space = xplane_pb2.XSpace()
+    with open(glob.glob(f"{folder}/**/*.xplane.pb", recursive=True)[0], "rb") as handle:
+        space.ParseFromString(handle.read())
+    kinds = collections.Counter()
+    for plane in (p for p in space.planes if "host:CPU" in p.name):
+        for line in plane.lines:
+            for event in line.events:
+                op = plane.event_metadata[event.metadata_id].name
+                if "/" in op and ":" in op:  # a kernel of the compiled step: "scope/name:Type"
+                    kinds[op.rsplit(":", 1)[1]] += event.duration_ps / 1e9 / steps
+    print(f"{name}: {1e3 * wall:.1f} ms per step (wall); kernel time per step by op type, "
+          f"{sum(kinds.values()):.1f} ms in all:")
+    for kind, ms in kinds.most_common(14):
+        print(f"  {ms:6.2f} ms  {kind}")
+
+
 def matmul_rates():
     """GFLOP/s of a dense 2048x2048 matmul in float32 and bfloat16 (median of 20)."""
     import tensorflow as tf
@@ -149,9 +193,12 @@ def main():
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--child", help=argparse.SUPPRESS)
     parser.add_argument("--matmul", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--profile", metavar="VARIANT", help="where one variant's step goes")
     args = parser.parse_args()
     if args.child:
         return child(args.child)
+    if args.profile:
+        return profile(args.profile)
     if args.matmul:
         return matmul_rates()
     rates, results = [], {name: [] for name in VARIANTS}

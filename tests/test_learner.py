@@ -27,13 +27,14 @@ def test_the_thread_trains_the_same_gradient_steps_and_settles_at_the_end(tmp_pa
     assert sequential.learner is None and threaded.learner is not None
     assert threaded.training_count == sequential.training_count == (600 - 100) // 4 + 1
     assert summary["training_count"] == threaded.training_count
+    assert int(threaded.networks.optimizer.iterations) == threaded.training_count  # all ran
     assert threaded.learner.running is None  # joined when the loop ended
     states = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
     model = threaded.networks.model(states).numpy()
     assert threaded.networks.predict(states) == pytest.approx(model, rel=1e-5, abs=1e-5)
-    moved = [not np.allclose(a, b) for a, b in zip(threaded.networks.model.get_weights(),
-                                                   sequential.networks.model.get_weights())]
-    assert any(moved)  # it trained (acting one burst behind, so not the same weights)
+    fresh = make_agent(cartpole(learner_thread=True)).networks.model.get_weights()
+    moved = [not np.allclose(a, b) for a, b in zip(threaded.networks.model.get_weights(), fresh)]
+    assert all(moved)  # every weight trained (from the same seeded start)
 
 
 def test_the_loop_joins_the_thread_when_it_ends_without_callbacks(tmp_path):
@@ -82,6 +83,35 @@ def test_an_error_in_the_thread_is_raised_where_the_loop_waits():
     agent = make_agent(cartpole(learner_thread=True))
     bad = (np.zeros((8, 3), np.float32), np.zeros(8), np.zeros(8), np.zeros((8, 3)), np.zeros(8))
     agent.learner.submit(bad, 1, 0)  # 3 state features for a network of 4
-    with pytest.raises(Exception):
+    with pytest.raises(TypeError, match="Binding inputs"):
         agent.wait()
     assert agent.learner.running is None
+
+
+def test_the_agent_acts_on_the_weights_from_before_the_burst_in_flight():
+    agent = make_agent(cartpole(learner_thread=True, batch_size=32, learning_rate=0.01))
+    fill(agent)
+    states = np.random.default_rng(2).normal(size=(6, 4)).astype(np.float32)
+    agent.networks.set_weights(make_agent(cartpole().replace(seed=5)).networks.model.get_weights())
+    before = agent.networks.model(states).numpy()  # (Keras's forward: the actor stays stale)
+    agent.learn(200)
+    assert not agent.networks.actor.stale  # refreshed as the burst began, not during it
+    assert agent.networks.predict(states) == pytest.approx(before, rel=1e-5, abs=1e-5)
+    agent.wait()
+    after = agent.networks.predict(states)
+    assert not np.allclose(after, before)
+    assert after == pytest.approx(agent.networks.model(states).numpy(), rel=1e-5, abs=1e-5)
+
+
+def test_a_non_finite_loss_in_the_thread_is_raised_before_a_checkpoint_saves(tmp_path):
+    from errors import TrainingError
+    from run_folder import Run
+    config = cartpole(learner_thread=True)
+    agent = make_agent(config)
+    states = np.zeros((8, 4), np.float32)
+    inf = np.full(8, np.inf, np.float32)
+    agent.learner.submit((states, np.zeros(8), inf, states, np.zeros(8)), 1, 0)
+    (tmp_path / "run").mkdir()
+    with pytest.raises(TrainingError, match="non-finite loss"):
+        save_checkpoint(agent, Run(tmp_path / "run", tensorboard=False), config)
+    assert not list((tmp_path / "run").glob("*.h5"))

@@ -1,5 +1,6 @@
 """Exact values, computed by hand, for the target and the loss (the thesis's Q-table example,
 figure 2.8: Q(1000, Right) <- 0 + 0.9 * max Q(0100, .) = 0 + 0.9 * 0.7 = 0.63)."""
+import keras
 import numpy as np
 import pytest
 
@@ -135,3 +136,25 @@ def test_a_mixed_bfloat16_train_step_computes_in_bfloat16_and_matches_float32():
     finally:
         import keras
         keras.mixed_precision.set_global_policy("float32")
+
+
+def test_the_fused_optimizer_update_equals_keras_own(monkeypatch):
+    rng = np.random.default_rng(0)
+    sample = (rng.normal(size=(16, 4)).astype(np.float32), rng.integers(0, 2, 16),
+              rng.normal(size=16).astype(np.float32), rng.normal(size=(16, 4)).astype(np.float32),
+              np.zeros(16, np.float32))
+    weights = []
+    for fused, optimizer in ((True, "rmsprop"), (False, "rmsprop"), (True, "adam"),
+                             (False, "adam")):
+        monkeypatch.setattr(DeepQNetwork, "fuse_update", fused)
+        keras.utils.set_random_seed(0)
+        config = preset("cartpole").replace(optimizer=optimizer, learning_rate=0.01)
+        net = DeepQNetwork(2, input_dimension=(4,), config=config, input_dtype="float32")
+        start = net.model.get_weights()
+        for _ in range(3):
+            net.train(sample)
+        weights.append(net.model.get_weights())
+        assert all(not np.allclose(a, b) for a, b in zip(weights[-1], start))  # it trained
+    for fused, plain in ((weights[0], weights[1]), (weights[2], weights[3])):
+        for a, b in zip(fused, plain):
+            assert a == pytest.approx(b, abs=1e-6)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import network
+import numpy_policy
 from car_racing import car_cnn
 from car_racing.settings import PRESET as CAR
 from config import preset
@@ -19,6 +20,16 @@ def model_q(model, states):
     return pytest.approx(model(states).numpy(), rel=1e-5, abs=1e-5)
 
 
+def randomized(net):
+    """Random kernels and biases in every layer that has them (fresh ones have zero biases)."""
+    for layer in net.model.layers:
+        for weight in (getattr(layer, "kernel", None), getattr(layer, "bias", None)):
+            if weight is not None:
+                weight.assign(RNG.normal(scale=0.05, size=weight.shape).astype("float32"))
+    net.weights_updated()
+    return net
+
+
 def frames(net, n=3):
     return RNG.integers(0, 256, (n, *net.input_dimension), dtype=np.uint8)
 
@@ -26,24 +37,28 @@ def frames(net, n=3):
 @pytest.mark.parametrize("dueling", [False, True])
 def test_the_thesis_cnn_acts_in_numpy_as_the_model_computes(dueling):
     config = preset("thesis").replace(frame_size=44, dueling=dueling, hidden_units=(32,))
-    net = DeepQNetwork(5, config=config)
+    net = randomized(DeepQNetwork(5, config=config))
     states = frames(net)
     assert net.actor is not None
     assert net.predict(states) == model_q(net.model, states)
     assert [net.predict(states[0])] == model_q(net.model, states[:1])  # one state
 
 
-def test_the_car_cnn_with_its_same_padded_pools_acts_in_numpy():
-    net = DeepQNetwork(5, config=CAR.replace(hidden_units=(16,)), builders={"car_cnn": car_cnn})
+@pytest.mark.parametrize("changes", [{}, {"dropout": 0.5, "dueling": True}])
+def test_the_car_cnn_with_its_same_padded_pools_acts_in_numpy(changes):
+    net = randomized(DeepQNetwork(5, config=CAR.replace(hidden_units=(16,), **changes),
+                                  builders={"car_cnn": car_cnn}))
     states = frames(net)
     assert net.actor is not None
     assert net.predict(states) == model_q(net.model, states)
 
 
 def test_a_normalized_mlp_acts_in_numpy():
-    net = DeepQNetwork(3, config=preset("mountain_car"), input_dimension=(2,),
-                       input_dtype="float32", observation_bounds=([-1.2, -0.07], [0.6, 0.07]))
+    net = randomized(DeepQNetwork(3, config=preset("mountain_car"), input_dimension=(2,),
+                                  input_dtype="float32",
+                                  observation_bounds=([-1.2, -0.07], [0.6, 0.07])))
     states = np.array([[-0.5, 0.01], [0.4, -0.06]], np.float32)
+    assert net.actor is not None
     assert net.predict(states) == model_q(net.model, states)
 
 
@@ -59,6 +74,13 @@ def test_the_actor_follows_training_and_set_weights():
     other = DeepQNetwork(4, config=config.replace(seed=1))
     net.set_weights(other.model.get_weights())
     assert net.predict(states) == model_q(other.model, states)
+
+
+def test_same_padded_pools_pad_where_tensorflow_pads():
+    x = RNG.normal(size=(2, 10, 7, 3)).astype(np.float32)
+    for size in (2, 3, 4):
+        pool = keras.layers.MaxPooling2D(size, size, padding="same")
+        assert numpy_policy.max_pool(x, size, "same") == pytest.approx(pool(x).numpy())
 
 
 def test_a_layer_without_a_numpy_step_acts_through_tensorflow():
@@ -78,6 +100,7 @@ def test_a_layer_without_a_numpy_step_acts_through_tensorflow():
                                              ({"amx_bf16", "avx2"}, "mixed_bfloat16")])
 def test_auto_precision_follows_the_cpu_flags(monkeypatch, flags, expected):
     monkeypatch.setattr(network, "cpu_flags", lambda: flags)
+    monkeypatch.setattr(network.tf.config, "list_physical_devices", lambda kind=None: [])
     assert network.compute_precision("auto") == expected
     assert network.compute_precision("float32") == "float32"
 
@@ -87,3 +110,11 @@ def test_the_cpu_flags_are_read_from_linux():
     if not flags:
         pytest.skip("no /proc/cpuinfo flags on this machine")
     assert {"fpu", "sse2"} <= flags or "fp" in flags  # x86's baseline, or an ARM's
+
+
+def test_a_policy_that_disagrees_with_the_model_is_not_used(monkeypatch):
+    monkeypatch.setattr(numpy_policy, "_activation", lambda layer: (lambda x: x))  # no ReLU
+    net = DeepQNetwork(3, config=preset("thesis").replace(frame_size=44, hidden_units=(8,)))
+    assert net.actor is None  # the one check against the model caught it
+    states = frames(net)
+    assert net.predict(states) == pytest.approx(net.model(states).numpy(), rel=1e-5)

@@ -100,11 +100,9 @@ def median_seconds(fn, calls, repeats=5):
     return statistics.median(times)
 
 
-def child(name):
+def warmed(name):
+    """The variant's network, a batch of random frames, and 5 train steps taken (traced)."""
     import numpy as np
-    import tensorflow as tf
-    if os.environ.get("BENCH_INTER_OP"):
-        tf.config.threading.set_inter_op_parallelism_threads(int(os.environ["BENCH_INTER_OP"]))
     __import__("cli").quiet_tensorflow()
     network_name, precision, fused, double, _ = VARIANTS[name]
     net = build(network_name, precision, fused, double)
@@ -115,8 +113,17 @@ def child(name):
              rng.normal(size=size).astype(np.float32), states[1], np.zeros(size, np.float32))
     for _ in range(5):
         net.train(batch)
-    one = states[0][:1]
-    forwards = 5 if double else 4  # online forward + backward (~3) + the target (+ online) on s'
+    return net, batch
+
+
+def child(name):
+    import tensorflow as tf
+    if os.environ.get("BENCH_INTER_OP"):
+        tf.config.threading.set_inter_op_parallelism_threads(int(os.environ["BENCH_INTER_OP"]))
+    net, batch = warmed(name)
+    one, size = batch[0][:1], net.config.batch_size
+    # online forward + backward (~3 forwards) + the target's (and Double DQN's online) on s'
+    forwards = 5 if net.config.double_dqn else 4
     result = {"train": median_seconds(lambda: net.train(batch), 20),
               "flops": forwards * size * forward_flops(net.model), "precision": net.precision}
     if net.actor is not None:
@@ -134,19 +141,9 @@ def profile(name, steps=20):
     import collections
     import glob
     import tempfile
-    import numpy as np
     import tensorflow as tf
     from tensorflow.tsl.profiler.protobuf import xplane_pb2
-    __import__("cli").quiet_tensorflow()
-    network_name, precision, fused, double, _ = VARIANTS[name]
-    net = build(network_name, precision, fused, double)
-    rng = np.random.default_rng(0)
-    size = net.config.batch_size
-    states = rng.integers(0, 256, (2, size, *net.input_dimension), dtype=np.uint8)
-    batch = (states[0], rng.integers(0, net.total_action, size),
-             rng.normal(size=size).astype(np.float32), states[1], np.zeros(size, np.float32))
-    for _ in range(5):
-        net.train(batch)
+    net, batch = warmed(name)
     folder = tempfile.mkdtemp()
     tf.profiler.experimental.start(folder)
     start = time.perf_counter()

@@ -161,6 +161,8 @@ def profile(name, steps=20):
                 op = plane.event_metadata[event.metadata_id].name
                 if "/" in op and ":" in op:  # a kernel of the compiled step: "scope/name:Type"
                     kinds[op.rsplit(":", 1)[1]] += event.duration_ps / 1e9 / steps
+                elif op.startswith("CpuExecutable::Execute"):  # the XLA-compiled update
+                    kinds["XLA: the fused optimizer update"] += event.duration_ps / 1e9 / steps
     print(f"{name}: {1e3 * wall:.1f} ms per step (wall); kernel time per step by op type, "
           f"{sum(kinds.values()):.1f} ms in all:")
     for kind, ms in kinds.most_common(14):

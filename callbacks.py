@@ -154,6 +154,7 @@ class Checkpoints(Callback):
 
     def save(self, loop):
         loop.learn_owed()  # a checkpoint never leaves gradient steps unaccounted
+        loop.settle()  # nor a burst in flight (the learner thread's), nor its losses
         return save_checkpoint(loop.agent, loop.run, loop.config,
                                saved_game=resume.save_game(loop.games[0], loop.lanes))
 

@@ -115,3 +115,18 @@ def test_a_non_finite_loss_in_the_thread_is_raised_before_a_checkpoint_saves(tmp
     with pytest.raises(TrainingError, match="non-finite loss"):
         save_checkpoint(agent, Run(tmp_path / "run", tensorboard=False), config)
     assert not list((tmp_path / "run").glob("*.h5"))
+
+
+def test_a_periodic_checkpoint_gives_the_burst_in_flight_its_losses_first(tmp_path):
+    from callbacks import Checkpoints
+    from report import clipped_reward
+    config = cartpole(learner_thread=True)
+    agent, lanes, run = training_parts(config, tmp_path / "run")
+    loop = training.Loop(agent, lanes, config, run, training.Budget(steps=1), [],
+                         training.StopFlag(), clipped_reward)
+    loop.begin(0, None)
+    fill(agent)
+    agent.learn(5)  # in flight
+    Checkpoints().save(loop)
+    assert len(loop.games[0].losses) == 5  # in the game the checkpoint saves
+    assert agent.learner.running is None and not agent.learner.finished

@@ -167,8 +167,9 @@ class DeepQNetwork:
                                     input_signature=[tf.TensorSpec(state[1:], self.input_dtype)])
         self._sync = tf.function(self._assign_target)
         # The optimizer's update is a dozen elementwise passes over every weight; XLA fuses
-        # them into one (about 2 ms of a 21 ms CNN step here). The convolutions stay outside
-        # XLA, whose CPU convolutions are slow; with jit_compile the whole burst is XLA anyway.
+        # them into one (1.5 ms of a 20 ms float32 CNN step here, 3.7 of 18 in bfloat16:
+        # bench_learner.py). The convolutions stay outside XLA, whose CPU convolutions are
+        # slow; with jit_compile the whole burst is XLA anyway.
         apply = lambda grads: self.optimizer.apply(grads, self.model.trainable_variables)
         fuse = self.fuse_update and not self.config.jit_compile
         self._apply = tf.function(apply, jit_compile=True) if fuse else apply

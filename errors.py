@@ -1,5 +1,6 @@
 """The exceptions main turns into one line on stderr: a user mistake (exit 2) and a training
 fault (exit 1)."""
+import numpy as np
 
 
 class UserError(Exception):
@@ -8,6 +9,14 @@ class UserError(Exception):
 
 class TrainingError(Exception):
     """Training cannot go on (a non-finite loss or Q-value); the last good checkpoint is kept."""
+
+
+def check_losses(losses, where):
+    """TrainingError if a loss of the numpy array `losses` is not finite; `where` says when."""
+    bad = losses[~np.isfinite(losses)]
+    if bad.size:
+        raise TrainingError(f"non-finite loss ({float(bad[0])}) {where}; the last good "
+                            f"checkpoint is kept (try a lower learning_rate)")
 
 
 class SecondInterrupt(KeyboardInterrupt):

@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from errors import TrainingError
+from errors import check_losses
 
 
 class LearnerThread:
@@ -40,11 +40,7 @@ class LearnerThread:
             return
         running, self.running = self.running, None
         losses = running.result()
-        if not np.isfinite(losses).all():  # raised before anything saves these weights
-            raise TrainingError(
-                f"non-finite loss ({float(losses[~np.isfinite(losses)][0])}) by training step "
-                f"{self.trained_to:,}; the last good checkpoint is kept (try a lower "
-                f"learning_rate)")
+        check_losses(losses, f"by training step {self.trained_to:,}")  # before anything saves
         self.finished.append(losses)
         self.networks.weights_updated()
         if self.networks.actor is not None:

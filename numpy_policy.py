@@ -84,7 +84,7 @@ def _weights(layer):
 
 
 def _step(layer):
-    """(function of x and this layer's weights, whether it has weights) for one Keras layer."""
+    """The NumPy step of one Keras layer: a function of x and the layer's weights."""
     kind = type(layer).__name__
     if kind in ("InputLayer", "Dropout"):
         return lambda x, w: x
@@ -127,10 +127,6 @@ def _plain_pool(layer):
             and tuple(layer.strides) == tuple(layer.pool_size))
 
 
-def body_layers(model):
-    return [layer for layer in model.layers if hasattr(layer, "kernel")]
-
-
 def _probe_states(model):
     shape, dtype = (3, *model.inputs[0].shape[1:]), model.inputs[0].dtype
     rng = np.random.default_rng(0)
@@ -165,8 +161,8 @@ class NumpyPolicy:
             return None
         probe = _probe_states(model)
         expected, got = np.asarray(model(probe, training=False), np.float32), policy(probe)
-        tolerance = 1e-4 if model.layers[-1].compute_dtype == "float32" and all(
-            layer.compute_dtype == "float32" for layer in body_layers(model)) else 5e-2
+        float32 = all(layer.compute_dtype == "float32" for layer in model.layers)
+        tolerance = 1e-4 if float32 else 5e-2
         scale = float(np.abs(expected).max()) + 1e-3
         return policy if np.abs(got - expected).max() <= tolerance * scale else None
 

@@ -11,7 +11,7 @@ from PIL import Image
 
 import callbacks as callbacks_module
 import resume
-from errors import SecondInterrupt, TrainingError
+from errors import SecondInterrupt, check_losses
 from report import clipped_reward
 
 
@@ -158,11 +158,8 @@ class Loop:
         self.credit(self.agent.take_losses())
 
     def credit(self, losses):
-        if not np.isfinite(losses).all():
-            raise TrainingError(
-                f"non-finite loss ({float(losses[~np.isfinite(losses)][0])}) at step "
-                f"{self.agent.step_count:,}, training step {self.agent.training_count:,}; the "
-                f"last good checkpoint is kept (try a lower learning_rate)")
+        check_losses(losses, f"at step {self.agent.step_count:,}, training step "
+                             f"{self.agent.training_count:,}")
         for game in self.games:
             game.losses.extend(losses.tolist())
 

@@ -16,6 +16,7 @@ import numpy as np
 import checkpoint
 import plotting
 import resume
+import video
 from evaluation import describe, evaluate
 
 
@@ -206,6 +207,17 @@ class Progress(Callback):
     def on_episode_end(self, loop, game):
         if self.bar and loop.budget.episodes:
             self.bar.update(loop.done_episodes)
+
+
+class TrainingVideo(Callback):
+    """Names lane 0's recorded game (held by video.EpisodeVideo) by its episode number: the
+    file is held when lane 0's step comes back, and lane 0's game ends first in the loop."""
+
+    def __init__(self, folder):
+        self.folder = folder
+
+    def on_episode_end(self, loop, game):
+        video.name_held(self.folder, "train", loop.run.episode)
 
 
 def standard(config, eval_env=None, plots=()):

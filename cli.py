@@ -58,7 +58,7 @@ def parse_args(argv, prog="main.py", epilog=None, reports=None, default_preset="
     parser.add_argument("--evaluate", type=int, default=0, metavar="N",
                         help="play N test episodes with --load's checkpoint and exit")
     parser.add_argument("--json", action="store_true", help="last stdout line: a JSON summary")
-    parser.add_argument("--video", action="store_true", help="record evaluation episodes (mp4)")
+    parser.add_argument("--video", action="store_true", help="record games as mp4: evaluations, the test, and every video_every-th training game")
     parser.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                         help="change settings, e.g. --set learning_rate=0.001 epochs=100")
 
@@ -266,9 +266,11 @@ def check_video(args, config=None):
     if not args.video:
         return
     video.check_available()
-    if config is not None and not (config.eval_every or config.final_eval_episodes):
-        raise UserError("--video records evaluation and final-test episodes, and this run "
-                        "has neither; set eval_every=N or final_eval_episodes=N")
+    if config is not None and not (config.eval_every or config.final_eval_episodes or
+                                   config.video_every):
+        raise UserError("--video records training games (video_every), evaluations and the "
+                        "final test, and this run has none of them; set video_every=N, "
+                        "eval_every=N or final_eval_episodes=N")
 
 
 def print_note(config):
@@ -317,7 +319,7 @@ def run(args, reports, default_preset="thesis"):
     print_note(config)
     run_dir = writable_run_dir(args, config)
     with removed_if_refused(run_dir):
-        lanes = Lanes(config, report.make_env)
+        lanes = Lanes(config, report.make_env, training_video(args, config, run_dir, meta))
         agent = prepared_agent(args, report, config, meta, lanes, lanes.pipeline)
     stop = training.StopFlag().install()
     print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
@@ -327,8 +329,8 @@ def run(args, reports, default_preset="thesis"):
     try:
         summary = training.train(
             agent, lanes, config, Run(run_dir, meta, config.tensorboard), args.steps,
-            args.episodes, report.callbacks(config, callbacks.standard(config, eval_env,
-                                                                       report.plots)),
+            args.episodes, report.callbacks(config, run_callbacks(args, config, eval_env,
+                                                                  report.plots, run_dir)),
             stop, config.seed + agent.step_count,
             checkpoint.read_episode(args.load) if meta else None, report.learn_reward)
         print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "
@@ -341,12 +343,30 @@ def run(args, reports, default_preset="thesis"):
         lanes.close()
         if eval_env is not None:
             eval_env[0].close()  # writes the last recorded evaluation episode
-    if args.video and not (summary["last_eval"] or summary.get("final_eval")):
+    if args.video and not (summary["last_eval"] or summary.get("final_eval") or
+                           config.video_every):
         print("--video: nothing recorded (no evaluation or final test was due in this run)",
               flush=True)
     if args.json:
         print(json.dumps(summary))
     return 0
+
+
+def training_video(args, config, run_dir, meta):
+    """Lanes' recording of lane 0's training games, or None (no --video, video_every=0)."""
+    if not (args.video and config.video_every):
+        return None
+    # a single env counts the run's games, so the recorded ones are episodes 1, N+1, ...;
+    # parallel envs count lane 0's games from this invocation's start
+    start = int((meta or {}).get("episode", 0)) if config.num_envs == 1 else 0
+    return {"folder": run_dir / "videos", "every": config.video_every, "start": start}
+
+
+def run_callbacks(args, config, eval_env, plots, run_dir):
+    found = callbacks.standard(config, eval_env, plots)
+    if args.video and config.video_every:
+        found.append(callbacks.TrainingVideo(run_dir / "videos"))
+    return found
 
 
 def show_command(args, reports, default_preset):

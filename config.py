@@ -98,6 +98,7 @@ class Config:
     eval_every: int = setting(10000, "steps between evaluations; 0 = never", minimum=0)
     eval_episodes: int = setting(None, "episodes per evaluation; None = play eval_frames", kind=int, above=0, optional=True)
     eval_frames: int = setting(140000, "the thesis's evaluation budget (figure 5.43), used when eval_episodes is None", kind=int, above=0, optional=True)
+    video_every: int = setting(100, "--video while training: record every Nth game of the first env, as RUN/videos/train-episode-K.mp4 (K its log.csv episode); 1 = every game, the thesis's Monitor; 0 = none", minimum=0)
     plot_every: int = setting(100, "episodes between plots; 0 = only at the end", minimum=0)
     checkpoint_every: int = setting(10000, "steps between checkpoints", above=0)
     save_replay: bool = setting(True, "write the replay memory beside the checkpoint")

@@ -32,18 +32,31 @@ class LaneStep:
         return self.final_observation if self.ended else self.observation
 
 
-def _worker_env(make_env, config):
-    return make_env(config)[0]
+def _make(make_env, config, video=None):
+    """An env and its pipeline; with `video` ({"folder", "every", "start"}) rendering and
+    recording every `every`th game it starts (video.py), finished games held for the loop
+    to name."""
+    if video is None:
+        return make_env(config)
+    env, pipeline = make_env(config, render_mode="rgb_array")
+    import video as video_module
+    return video_module.EpisodeVideo(env, video["folder"], "train", every=video["every"],
+                                     start=video["start"], hold=True), pipeline
+
+
+def _worker_env(make_env, config, video=None):
+    return _make(make_env, config, video)[0]
 
 
 class Lanes:
     """`config.num_envs` envs made by `make_env(config)` (a report's, module-level so that
-    spawned workers can import it), each with its own frame pipeline."""
+    spawned workers can import it), each with its own frame pipeline. `video`, if given,
+    records lane 0's games (`_make`)."""
 
-    def __init__(self, config, make_env):
+    def __init__(self, config, make_env, video=None):
         self.config = config
         self.count = config.num_envs
-        env, pipeline = make_env(config)
+        env, pipeline = _make(make_env, config, video if self.count == 1 else None)
         self.action_space = env.action_space
         self.observation_space = env.observation_space
         self.pipelines = [pipeline] + [pipeline.copy() for _ in range(self.count - 1)]
@@ -54,8 +67,10 @@ class Lanes:
             from gymnasium.vector import AsyncVectorEnv, AutoresetMode
             # spawn: workers must not inherit a forked TensorFlow runtime
             self.env = None
-            self.vector = AsyncVectorEnv([functools.partial(_worker_env, make_env, config)] * self.count,
-                                         context="spawn", autoreset_mode=AutoresetMode.SAME_STEP)
+            lane_0 = functools.partial(_worker_env, make_env, config, video)
+            others = [functools.partial(_worker_env, make_env, config)] * (self.count - 1)
+            self.vector = AsyncVectorEnv([lane_0] + others, context="spawn",
+                                         autoreset_mode=AutoresetMode.SAME_STEP)
         self._actions = None
 
     @property
@@ -102,6 +117,11 @@ class Lanes:
             observation, reset_info = self.env.reset()
         return LaneStep(observation, float(reward), terminated, truncated, info, final,
                         reset_info)
+
+    def drop_recording(self):
+        """Lane 0's game being recorded is not the one that goes on (a resumed game)."""
+        if self.env is not None and hasattr(self.env, "drop_recording"):
+            self.env.drop_recording()
 
     def close(self):
         (self.env or self.vector).close()

@@ -16,10 +16,12 @@ import numpy as np
 
 
 def _layers(env):
+    """The env's wrappers and its base, but those that keep no game state (a video recorder):
+    a run saved with them resumes without them, and the other way round."""
     layers = [env]
     while isinstance(layers[-1], gym.Wrapper):
         layers.append(layers[-1].env)
-    return layers
+    return [layer for layer in layers if not getattr(layer, "resume_transparent", False)]
 
 
 def _base_kind(base):
@@ -108,6 +110,7 @@ def _resumed_game(game, lanes, saved):
     env_arrays = {name[4:]: array for name, array in arrays.items() if name.startswith("env.")}
     if lanes.parallel or not restore_env(lanes.env, values["env"], env_arrays):
         return False
+    lanes.drop_recording()
     game.state = game.pipeline.resume(arrays["state"])
     game.lives, game.score, game.steps = values["lives"], float(values["score"]), int(values["steps"])
     game.losses = arrays["losses"].tolist()

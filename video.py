@@ -6,6 +6,11 @@ renamed to FOLDER/PREFIX-episode-K.mp4 when the episode ends, so a file never wa
 later reset or a close and holds exactly steps + 1 frames. K goes on from the files already
 in the folder: a resumed run or a second test never overwrites a recording. An episode cut
 short (a stop, a close) leaves no file.
+
+Training games (`video_every=N`) are recorded by the same wrapper on the first env, every Nth
+game it starts; a finished one waits as FOLDER/.PREFIX-held.mp4 until the training loop,
+which knows the run's episode numbers (a worker process does not), names it
+PREFIX-episode-K.mp4 by `name_held`, K being the episode's number in log.csv.
 """
 import os
 import re
@@ -31,10 +36,29 @@ def next_number(folder, prefix):
     return max(numbers, default=-1) + 1
 
 
+def held_path(folder, prefix):
+    return Path(folder) / f".{prefix}-held.mp4"
+
+
+def name_held(folder, prefix, number):
+    """The held recording, if one waits, named PREFIX-episode-NUMBER.mp4: that episode's log
+    row (a resumed run that replays an episode number replaces its video with the new game's)."""
+    held = held_path(folder, prefix)
+    if held.exists():
+        os.replace(held, Path(folder) / f"{prefix}-episode-{number}.mp4")
+
+
 class EpisodeVideo(gym.Wrapper):
-    def __init__(self, env, folder, prefix):
+    """Records the games it plays. `every`: one game of every N started, counting from
+    `start` games already played (game `start` + 1 is recorded); `hold`: a finished game
+    waits for `name_held` instead of taking the next free number."""
+
+    resume_transparent = True  # a checkpoint's env snapshot looks through it
+
+    def __init__(self, env, folder, prefix, every=1, start=0, hold=False):
         super().__init__(env)
         self.folder, self.prefix = Path(folder), prefix
+        self.every, self.started, self.hold = every, start, hold
         self.fps = env.metadata.get("render_fps", 30)
         self.writer = self.tmp = None
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -43,15 +67,23 @@ class EpisodeVideo(gym.Wrapper):
     def reset(self, **kwargs):
         result = self.env.reset(**kwargs)
         self._discard()
-        self._start(self.env.render())
+        due = self.started % self.every == 0
+        self.started += 1
+        if due:
+            self._start(self.env.render())
         return result
 
     def step(self, action):
         result = self.env.step(action)
-        self._send(self.env.render())
-        if result[2] or result[3]:
-            self._finish()
+        if self.writer is not None:
+            self._send(self.env.render())
+            if result[2] or result[3]:
+                self._finish()
         return result
+
+    def drop_recording(self):
+        """The game being recorded is not the one that goes on (a resumed game replaced it)."""
+        self._discard()
 
     def close(self):
         self._discard()
@@ -68,13 +100,16 @@ class EpisodeVideo(gym.Wrapper):
         self._send(frame)
 
     def _send(self, frame):
-        if self.writer is not None:
-            self.writer.send(np.ascontiguousarray(frame[..., :3], dtype=np.uint8))
+        self.writer.send(np.ascontiguousarray(frame[..., :3], dtype=np.uint8))
 
     def _finish(self):
         """Link the whole file under the first free number (a link never replaces a file, so
         two runs recording into one folder cannot overwrite each other), then drop the tmp."""
         self.writer.close()
+        if self.hold:
+            os.replace(self.tmp, held_path(self.folder, self.prefix))
+            self.writer = self.tmp = None
+            return
         self.episode = max(self.episode, next_number(self.folder, self.prefix))
         while True:
             path = self.folder / f"{self.prefix}-episode-{self.episode}.mp4"

@@ -327,7 +327,7 @@ def test_video_records_every_evaluation_and_final_test_episode(tmp_path):
     imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")  # CI installs the video extra
     result = run_main("--config", "cartpole", "--steps", "200", "--seed", "0", "--run-dir",
                       tmp_path, "--video", "--json", "--set", "tensorboard=0", "eval_every=100",
-                      "eval_episodes=2", "final_eval_episodes=2", "learn_start=50",
+                      "eval_episodes=2", "final_eval_episodes=2", "learn_start=50", "video_every=0",
                       timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     summary = json.loads(result.stdout.strip().splitlines()[-1])
@@ -358,7 +358,72 @@ def test_video_records_every_evaluation_and_final_test_episode(tmp_path):
 def test_video_with_nothing_to_record_is_a_user_error(tmp_path):
     pytest.importorskip("imageio_ffmpeg")
     assert_user_error(run_main("--config", "cartpole", "--video", "--steps", "10", "--run-dir",
-                               tmp_path / "run"), "neither")
+                               tmp_path / "run", "--set", "video_every=0"), "none of them")
+    assert not (tmp_path / "run").exists()
+
+
+def recorded_frames(path):
+    import imageio_ffmpeg
+    reader = imageio_ffmpeg.read_frames(str(path))
+    next(reader)
+    return sum(1 for _ in reader)
+
+
+def training_videos(run_dir):
+    """{episode number: frames} of the run's train-episode-K.mp4 files, and its log's
+    {episode: steps}."""
+    import plotting
+    files = {int(p.stem.rsplit("-", 1)[1]): recorded_frames(p)
+             for p in (run_dir / "videos").glob("train-episode-*.mp4")}
+    steps = {int(r["episode"]): int(r["episode_steps"]) for r in plotting.read_log(run_dir / "log.csv")}
+    return files, steps
+
+
+def test_video_records_every_nth_training_game_named_by_its_episode(tmp_path):
+    pytest.importorskip("imageio_ffmpeg")  # CI installs the video extra
+    common = ["--video", "--json", "--set", "tensorboard=0", "video_every=3", "learn_start=50"]
+    first = run_main("--config", "cartpole", "--steps", "250", "--seed", "0", "--run-dir",
+                     tmp_path, *common, timeout=300)
+    assert first.returncode == 0, first.stderr[-2000:]
+    done = json.loads(first.stdout.strip().splitlines()[-1])["episodes"]
+    files, steps = training_videos(tmp_path)
+    assert sorted(files) == [n for n in range(1, done + 1) if (n - 1) % 3 == 0]
+    assert all(files[n] == steps[n] + 1 for n in files)  # the reset frame, then one per step
+    # a resumed run numbers on from the run's games, here recording every one; the game it
+    # resumes mid-way (number done + 1) is not recorded, as its video would start mid-game
+    resumed = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "250", *common,
+                       "video_every=1", timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "resumed the game in progress" in resumed.stdout
+    total = json.loads(resumed.stdout.strip().splitlines()[-1])["episodes"]
+    files, steps = training_videos(tmp_path)
+    assert sorted(files) == [n for n in range(1, done + 1) if (n - 1) % 3 == 0] + list(
+        range(done + 2, total + 1))
+    assert all(files[n] == steps[n] + 1 for n in files)
+    # every k-th game counts the run's games, not this invocation's: with total not a
+    # multiple of k, game total + 1 is not due and the first recorded one is the next due
+    k = next(k for k in range(2, 8) if total % k)
+    again = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "150", *common,
+                     f"video_every={k}", "--json", timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    last = json.loads(again.stdout.strip().splitlines()[-1])["episodes"]
+    files, steps = training_videos(tmp_path)
+    assert [n for n in sorted(files) if n > total] == [
+        n for n in range(total + 2, last + 1) if (n - 1) % k == 0]
+    assert all(files[n] == steps[n] + 1 for n in files)
+    assert not list((tmp_path / "videos").glob(".*"))  # nothing held or unfinished is left
+
+
+def test_video_of_parallel_envs_records_the_first_envs_games_by_their_episode(tmp_path):
+    pytest.importorskip("imageio_ffmpeg")
+    result = run_main("--config", "cartpole", "--steps", "300", "--seed", "0", "--run-dir",
+                      tmp_path, "--video", "--set", "tensorboard=0", "video_every=2",
+                      "num_envs=2", "learn_start=50", timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    files, steps = training_videos(tmp_path)
+    # every other game of lane 0, each file under the number its game has in the log
+    assert len(files) >= 3
+    assert all(files[n] == steps[n] + 1 for n in files), (files, steps)
 
 
 def test_resume_with_two_envs_continues_counters_replay_and_log(tmp_path):

@@ -11,7 +11,7 @@ from config import Config
 from errors import TrainingError
 from learner import LearnerThread
 from network import DeepQNetwork
-from replay_memory import MultiLaneMemory, ReplayMemory
+from replay_memory import MultiLaneMemory, PrioritizedReplayMemory, ReplayMemory
 
 
 class Agent:
@@ -33,6 +33,8 @@ class Agent:
         # tests and evaluations draw from their own generator: playing them never changes
         # what training draws next
         self.test_rng = np.random.default_rng(None if config.seed is None else config.seed + 1)
+        self.prioritized = config.replay == "prioritized"
+        self.tickets = []  # prioritized: the sampled bursts whose TD errors are not back yet
         self.memory = self._replay_memory(frame_dtype)
         self.random_weights = exploration(config, self.total_action) if exploration else None
         self.step_count = 0  # environment steps taken while training
@@ -42,7 +44,7 @@ class Agent:
                                      input_dtype=np.dtype(frame_dtype).name,
                                      observation_bounds=observation_bounds, builders=builders)
         threaded = config.learner_thread and not config.deterministic
-        self.learner = LearnerThread(self.networks) if (
+        self.learner = LearnerThread(self.networks, keep_errors=self.prioritized) if (
             threaded and self.networks.actor is not None) else None
 
     def _replay_memory(self, frame_dtype):
@@ -53,6 +55,10 @@ class Agent:
         if config.num_envs > 1:
             return MultiLaneMemory(config.memory_size, frame_shape, frame_dtype,
                                    config.frame_stack, self.rng, config.num_envs, **shape)
+        if self.prioritized:
+            return PrioritizedReplayMemory(
+                config.memory_size, frame_shape, frame_dtype, config.frame_stack, self.rng,
+                alpha=config.priority_alpha, epsilon=config.priority_epsilon, **shape)
         return ReplayMemory(config.memory_size, frame_shape, frame_dtype, config.frame_stack,
                             self.rng, **shape)
 
@@ -135,25 +141,51 @@ class Agent:
 
     def sample_exp_batch(self, times=1):
         """`times` minibatches of batch_size transitions, drawn together (one vectorised draw);
-        with augment=shift, their discounts and the moves of s and s' (augmentation.py) too."""
+        with augment=shift, their discounts and the moves of s and s' (augmentation.py) too;
+        with replay=prioritized, their importance-sampling weights (the draw's ticket, to
+        update their priorities, goes to `tickets`)."""
         config = self.config
-        batch = self.memory.sample(times * config.batch_size)
-        if config.augment != "shift":
-            return batch
+        if self.prioritized:
+            batch, weights, ticket = self.memory.sample_prioritized(
+                times * config.batch_size, self.priority_beta())
+            self.tickets.append(ticket)
+        else:
+            batch = self.memory.sample(times * config.batch_size)
+            if config.augment != "shift":
+                return batch
         count = len(batch[1])
         discounts = batch[5] if len(batch) > 5 else np.full(count, config.discount_factor,
                                                              np.float32)
-        return (*batch[:5], discounts, draw_shifts(self.rng, count, config.augment_pad))
+        shifts = (draw_shifts(self.rng, count, config.augment_pad) if config.augment == "shift"
+                  else np.zeros((count, 4), np.int32))
+        return (*batch[:5], discounts, shifts, *((weights,) if self.prioritized else ()))
+
+    def priority_beta(self):
+        """replay=prioritized's importance-sampling exponent: priority_beta rising linearly
+        to 1 over priority_beta_steps env steps (max_steps by default)."""
+        config = self.config
+        span = config.priority_beta_steps or config.max_steps
+        return config.priority_beta + (1 - config.priority_beta) * min(1.0, self.step_count / span)
+
+    def _update_priorities(self, errors):
+        """The TD errors of sampled bursts, in the order they were drawn, as their priorities."""
+        for burst in errors:
+            self.memory.update_priorities(self.tickets.pop(0), np.ravel(burst))
 
     def learn(self, times=1):
         """`times` training steps, each on a fresh minibatch (thesis figure 5.20); returns
         their losses. The target syncs on schedule when its interval counts training steps.
         With the learner thread (learner.py) the steps run in the background and this returns
         the losses of the bursts that finished before it."""
+        if self.prioritized:
+            self.wait()  # the burst in flight's priorities are written before the next draw
         batch, done = self.sample_exp_batch(times), self.training_count
         self.training_count += times
         if self.learner is None:
-            losses = self.networks.train(batch, times, done)
+            losses, errors = self.networks.train_burst(batch, times, done)
+            self.networks.weights_updated()
+            if self.prioritized:
+                self._update_priorities([errors])
             self._reset_if_due(done)
             return losses
         self.learner.submit(batch, times, done)
@@ -174,6 +206,8 @@ class Agent:
         (to save, evaluate or sync them)."""
         if self.learner is not None:
             self.learner.wait()
+            if self.prioritized:
+                self._update_priorities(self.learner.take_errors())
 
     def take_losses(self):
         """The losses of the learner thread's bursts joined since `learn` last returned them."""

@@ -76,6 +76,11 @@ class Config:
     train_every: int = setting(4, "learn every N steps", above=0)
     gradient_steps: int = setting(1, "gradient steps each time it learns; None = train_every of them", kind=int, above=0, optional=True)
     n_step: int = setting(1, "n-step returns from the replay memory", above=0)
+    replay: str = setting("uniform", "uniform | prioritized: proportional prioritization (Schaul et al. 2016), one env", choices=("uniform", "prioritized"))
+    priority_alpha: float = setting(0.6, "replay=prioritized: p = (|TD error| + priority_epsilon) ** alpha", minimum=0)
+    priority_beta: float = setting(0.4, "replay=prioritized: the importance-sampling exponent at the start, rising linearly to 1", minimum=0, maximum=1)
+    priority_beta_steps: int = setting(None, "env steps over which beta reaches 1; None = max_steps", kind=int, above=0, optional=True)
+    priority_epsilon: float = setting(1e-6, "replay=prioritized: added to |TD error|, so no transition's priority is 0", above=0)
     target_update_every: int = setting(500, "the target syncs every N of target_update_unit", above=0)
     target_update_unit: str = setting("training_steps", "what target_update_every counts", choices=("training_steps", "env_steps", "episodes"))
     # --- environment and preprocessing
@@ -170,6 +175,13 @@ class Config:
                             f"least {THESIS_CNN_MIN_FRAME}x{THESIS_CNN_MIN_FRAME}")
         if self.batch_size > self.memory_size:
             raise UserError(f"batch_size={self.batch_size} is larger than memory_size={self.memory_size}")
+        if self.replay == "prioritized" and self.num_envs > 1:
+            raise UserError(f"replay=prioritized keeps one priority tree, for one env; this run "
+                            f"has num_envs={self.num_envs}: set num_envs=1 or replay=uniform")
+        if self.replay == "prioritized" and self.priority_beta_steps is None and \
+                self.max_steps is None:
+            raise UserError("replay=prioritized anneals beta to 1 over priority_beta_steps, "
+                            "which defaults to max_steps, and neither is set: set one of them")
         if self.eval_every and self.eval_episodes is None and self.eval_frames is None:
             raise UserError("eval_every is set but eval_episodes and eval_frames are both none")
 

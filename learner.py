@@ -18,11 +18,12 @@ from errors import check_losses
 
 
 class LearnerThread:
-    def __init__(self, networks):
-        self.networks = networks
+    def __init__(self, networks, keep_errors=False):
+        """`keep_errors`: keep each burst's TD errors for `take_errors` (prioritized replay)."""
+        self.networks, self.keep_errors = networks, keep_errors
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="learner")
         self.running, self.trained_to = None, 0
-        self.finished = []
+        self.finished, self.errors = [], []
 
     def submit(self, batch, minibatches, done):
         """Train `batch` in the thread, once the burst before it has finished."""
@@ -39,9 +40,11 @@ class LearnerThread:
         if self.running is None:
             return
         running, self.running = self.running, None
-        losses = running.result()
+        losses, errors = running.result()
         check_losses(losses, f"by training step {self.trained_to:,}")  # before anything saves
         self.finished.append(losses)
+        if self.keep_errors:
+            self.errors.append(errors)
         self.networks.weights_updated()
         if self.networks.actor is not None:
             self.networks.actor.refresh()
@@ -51,3 +54,8 @@ class LearnerThread:
         losses = np.concatenate(self.finished) if self.finished else np.zeros(0, np.float32)
         self.finished = []
         return losses
+
+    def take_errors(self):
+        """The TD errors of the bursts joined since the last call, a (K, B) array each."""
+        errors, self.errors = self.errors, []
+        return errors

@@ -174,7 +174,7 @@ class DeepQNetwork:
         burst = [tf.TensorSpec(state, self.input_dtype), tf.TensorSpec((None, None), tf.int32),
                  tf.TensorSpec((None, None), tf.float32), tf.TensorSpec(state, self.input_dtype),
                  tf.TensorSpec((None, None), tf.float32), tf.TensorSpec((None, None), tf.float32),
-                 tf.TensorSpec((None, None, 4), tf.int32),
+                 tf.TensorSpec((None, None, 4), tf.int32), tf.TensorSpec((None, None), tf.float32),
                  tf.TensorSpec((), tf.int64), tf.TensorSpec((), tf.int64)]
         self._burst = tf.function(self._train_burst, input_signature=burst,
                                   jit_compile=self.config.jit_compile)
@@ -225,34 +225,45 @@ class DeepQNetwork:
         return rewards + discounts * (1.0 - terminals) * next_value
 
     def _gradient_steps(self, states, actions, rewards, next_states, terminals, discounts,
-                        shifts):
-        """The targets of one minibatch, then `epochs` gradient steps on it (thesis case B).
-        augment=shift first moves s and s' by `shifts` (augmentation.py)."""
+                        shifts, weights):
+        """The targets of one minibatch, then `epochs` gradient steps on it (thesis case B);
+        returns the loss and the TD errors y - Q(s, a) of the last. augment=shift first moves
+        s and s' by `shifts` (augmentation.py); replay=prioritized weighs each sample's loss
+        by its importance-sampling weight."""
         if self.config.augment == "shift":
             states, next_states = self._shift(states, next_states, shifts)
         y = tf.stop_gradient(self.targets(rewards, next_states, terminals, discounts))
-        loss = tf.constant(0.0)
+        loss, errors = tf.constant(0.0), tf.zeros_like(y)
         for _ in tf.range(self.config.epochs):
             with tf.GradientTape() as tape:
-                q = tf.gather(self.model(states, training=True), actions, batch_dims=1)
-                loss = self.loss_fn(y, tf.cast(q, tf.float32))
+                q = tf.cast(tf.gather(self.model(states, training=True), actions, batch_dims=1),
+                            tf.float32)
+                if self.config.replay == "prioritized":  # the mean of the weighted losses
+                    loss = self.loss_fn(y[:, None], q[:, None], sample_weight=weights)
+                else:
+                    loss = self.loss_fn(y, q)
                 regular = self.model.losses
                 total = loss + tf.add_n(regular) if regular else loss
             self._apply(tape.gradient(total, self.model.trainable_variables))
-        return loss
+            errors = y - q
+        return loss, errors
 
     def _train_burst(self, states, actions, rewards, next_states, terminals, discounts, shifts,
-                     sync_every, done):
+                     weights, sync_every, done):
         """K minibatches (K, B, ...) in one compiled call; the target syncs inside the graph every
-        `sync_every` training steps (0 = never), counted from `done` steps already taken."""
-        losses = tf.TensorArray(tf.float32, size=tf.shape(actions)[0])
-        for k in tf.range(tf.shape(actions)[0]):
-            losses = losses.write(k, self._gradient_steps(
+        `sync_every` training steps (0 = never), counted from `done` steps already taken.
+        Returns the K losses and the (K, B) TD errors."""
+        count = tf.shape(actions)[0]
+        losses = tf.TensorArray(tf.float32, size=count)
+        errors = tf.TensorArray(tf.float32, size=count)
+        for k in tf.range(count):
+            loss, error = self._gradient_steps(
                 states[k], actions[k], rewards[k], next_states[k], terminals[k], discounts[k],
-                shifts[k]))
+                shifts[k], weights[k])
+            losses, errors = losses.write(k, loss), errors.write(k, error)
             if sync_every > 0 and (done + tf.cast(k, tf.int64) + 1) % sync_every == 0:
                 self._assign_target()
-        return losses.stack()
+        return losses.stack(), errors.stack()
 
     def _assign_target(self):
         for target, online in zip(self.target_model.variables, self.model.variables):
@@ -260,28 +271,32 @@ class DeepQNetwork:
 
     def train(self, batch, minibatches=1, done=0):
         """Gradient steps in one compiled call: `batch` is (states, actions, rewards,
-        next_states, terminals[, discounts[, shifts]]) holding `minibatches` minibatches one
-        after the other (shifts: augment=shift's moves of s and s', augmentation.py), trained
+        next_states, terminals[, discounts[, shifts[, weights]]]) holding `minibatches`
+        minibatches one after the other (shifts: augment=shift's moves of s and s',
+        augmentation.py; weights: replay=prioritized's importance-sampling weights), trained
         in turn (each `epochs` times). When target_update_unit counts training steps, the
         target syncs inside the graph every target_update_every of them, counted from `done`
         already taken. Returns the losses, one per minibatch."""
-        losses = self.train_burst(batch, minibatches, done)
+        losses, _ = self.train_burst(batch, minibatches, done)
         self.weights_updated()
         return losses
 
     def train_burst(self, batch, minibatches=1, done=0):
-        """`train` without telling the actor (the learner thread tells it when it joins)."""
+        """`train` without telling the actor (the learner thread tells it when it joins);
+        returns the losses and the TD errors, one row of them per minibatch."""
         states, actions, rewards, next_states, terminals = (
             np.asarray(part).reshape(minibatches, -1, *np.shape(part)[1:]) for part in batch[:5])
         discounts = (np.asarray(batch[5]).reshape(minibatches, -1) if len(batch) > 5
                      else np.full(actions.shape, self.config.discount_factor, np.float32))
         shifts = (np.asarray(batch[6], np.int32).reshape(minibatches, -1, 4) if len(batch) > 6
                   else np.zeros((*actions.shape, 4), np.int32))
-        losses = self._burst(states, actions.astype(np.int32), rewards.astype(np.float32),
-                             next_states, terminals.astype(np.float32),
-                             discounts.astype(np.float32), shifts,
-                             np.int64(self._sync_every()), np.int64(done))
-        return losses.numpy()
+        weights = (np.asarray(batch[7], np.float32).reshape(minibatches, -1) if len(batch) > 7
+                   else np.ones(actions.shape, np.float32))
+        losses, errors = self._burst(states, actions.astype(np.int32), rewards.astype(np.float32),
+                                     next_states, terminals.astype(np.float32),
+                                     discounts.astype(np.float32), shifts, weights,
+                                     np.int64(self._sync_every()), np.int64(done))
+        return losses.numpy(), errors.numpy()
 
     def _sync_every(self):
         config = self.config

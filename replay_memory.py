@@ -10,6 +10,8 @@ the real next state while a terminal one does not.
 """
 import numpy as np
 
+from sum_tree import SumTree
+
 
 class ReplayMemory:
     def __init__(self, capacity, frame_shape, frame_dtype, history, rng, n_step=1, gamma=0.99):
@@ -123,7 +125,10 @@ class ReplayMemory:
     def sample(self, batch_size):
         """(states, actions, rewards, next_states, terminals) as NumPy arrays; with n_step > 1
         the rewards are n-step returns and a sixth array holds each one's discount gamma^k."""
-        idx = self.sample_indices(batch_size)
+        return self.transitions_at(self.sample_indices(batch_size))
+
+    def transitions_at(self, idx):
+        """`sample`'s arrays for the transitions starting at slots `idx`."""
         if self.n_step > 1:
             returns, next_idx, terminals, discounts = self.n_step_returns(idx)
             return (self.states(idx), self.actions[idx], returns, self.states(next_idx),
@@ -229,3 +234,79 @@ class MultiLaneMemory:
             prefix = f"lane{i}_"
             lane.load_state_dict({key[len(prefix):]: value for key, value in arrays.items()
                                   if key.startswith(prefix)})
+
+
+class PrioritizedReplayMemory(ReplayMemory):
+    """Proportional prioritization (Schaul et al. 2016) over the same slots: transition i is
+    drawn with probability P(i) = p_i / sum p, p_i = (|TD error| + epsilon)^alpha, and a new one
+    enters at the largest priority so far. The priorities live in a sum tree over slot indices
+    (sum_tree.py: 16 bytes a slot beside the frames); a slot that cannot be sampled (no next
+    frame yet, or a stack that would cross the write cursor) has priority 0."""
+
+    def __init__(self, capacity, frame_shape, frame_dtype, history, rng, n_step=1, gamma=0.99,
+                 alpha=0.6, epsilon=1e-6):
+        super().__init__(capacity, frame_shape, frame_dtype, history, rng, n_step, gamma)
+        self.alpha, self.epsilon = float(alpha), float(epsilon)
+        self.tree = SumTree(self.capacity)
+        self.max_priority = 1.0
+        self.writes = 0  # slots written in all: which sampled slots were rewritten since
+
+    @property
+    def nbytes(self):
+        return super().nbytes + self.tree.nbytes
+
+    def _write(self, frame, start):
+        i = super()._write(frame, start)
+        self.writes += 1
+        # slot i has no next frame yet; the next history - 1 stacks now cross the cursor
+        self.tree.set(np.arange(i, i + min(self.history, self.capacity)) % self.capacity, 0.0)
+        return i
+
+    def add(self, action, reward, next_frame, terminal, episode_end=None):
+        last = (self.cursor - 1) % self.capacity
+        super().add(action, reward, next_frame, terminal, episode_end)
+        self.tree.set(np.array([last]), self.max_priority)
+
+    def sample_prioritized(self, batch_size, beta):
+        """(`sample`'s arrays, importance-sampling weights, a ticket for `update_priorities`).
+        One draw in each of batch_size equal strata of the priority mass (Schaul's), in random
+        order; weights (N P(i))^-beta over the batch's largest (as Dopamine normalises)."""
+        if self.tree.total <= 0:
+            raise ValueError("no transition in the replay memory can be sampled yet")
+        mass = (np.arange(batch_size) + self.rng.random(batch_size)) * (self.tree.total / batch_size)
+        idx = self.tree.find(self.rng.permutation(mass))
+        probabilities = self.tree.leaves(idx) / self.tree.total
+        weights = (len(self) * probabilities) ** -beta
+        return (self.transitions_at(idx), (weights / weights.max()).astype(np.float32),
+                (idx, self.writes))
+
+    def probabilities(self, idx):
+        """P(i) of slots `idx`."""
+        return self.tree.leaves(np.asarray(idx)) / self.tree.total
+
+    def update_priorities(self, ticket, td_errors):
+        """The sampled transitions' new priorities from their TD errors; a slot written again
+        since it was sampled keeps the priority its new transition has."""
+        idx, writes = ticket
+        since = min(self.writes - writes, self.capacity)
+        first = (self.cursor - since) % self.capacity  # the first slot written since
+        kept = (idx - first) % self.capacity >= since
+        priorities = (np.abs(np.asarray(td_errors, np.float64)) + self.epsilon) ** self.alpha
+        idx, priorities = idx[kept], priorities[kept]
+        if idx.size:
+            self.tree.set(idx, priorities)
+            self.max_priority = max(self.max_priority, float(priorities.max()))
+
+    def state_dict(self):
+        return {**super().state_dict(), "priorities": self.tree.leaves(np.arange(self.capacity)),
+                "priority_meta": np.array([self.max_priority, self.writes], np.float64)}
+
+    def load_state_dict(self, arrays):
+        super().load_state_dict(arrays)
+        if "priorities" in arrays:
+            self.tree.set(np.arange(self.capacity), arrays["priorities"])
+            self.max_priority, writes = (float(v) for v in arrays["priority_meta"])
+            self.writes = int(writes)
+        else:  # a uniform memory's file: every sampleable transition at the same priority
+            every = np.arange(self.capacity)
+            self.tree.set(every, np.where(self._sampleable(every), self.max_priority, 0.0))

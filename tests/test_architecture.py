@@ -8,7 +8,8 @@ from tests.conftest import ROOT
 
 CORE = ["agent", "callbacks", "checkpoint", "cli", "config", "environment", "errors",
         "evaluation", "lanes", "network", "plotting", "preprocessing", "replay_memory",
-        "report", "resume", "run_folder", "training", "video"]
+        "report", "resume", "run_folder", "sum_tree", "training", "video", "augmentation",
+        "learner", "numpy_policy"]
 REPORTS = ["car_racing"]
 PACKAGES = ["sweep"]  # core packages: held to the same rules
 SWEEP = ["sweep", "sweep.command", "sweep.plan", "sweep.summary", "sweep.trial"]

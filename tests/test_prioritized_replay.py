@@ -1,0 +1,179 @@
+"""replay=prioritized (Schaul et al. 2016, proportional): the sum tree, priorities, sampling
+probabilities and importance-sampling weights on small hand-computed cases, the weights in
+the loss, and a stopped and resumed run that equals the uninterrupted one."""
+import json
+
+import numpy as np
+import pytest
+
+import checkpoint
+from agent import Agent
+from config import UserError, preset
+from network import DeepQNetwork
+from replay_memory import PrioritizedReplayMemory
+from sum_tree import SumTree
+from tests.conftest import run_main
+
+
+def test_the_sum_tree_sums_and_finds_the_leaf_of_each_mass():
+    tree = SumTree(5)  # 8 leaves, the last 3 never used
+    tree.set(np.arange(5), [1.0, 0.0, 2.0, 0.0, 1.5])
+    assert tree.total == 4.5 and tree.nodes[2] == 3.0 and tree.nodes[3] == 1.5
+    masses = np.array([0.0, 0.999, 1.0, 2.999, 3.0, 4.4999])
+    np.testing.assert_array_equal(tree.find(masses), [0, 0, 2, 2, 4, 4])
+    assert tree.find(np.array([4.5]))[0] == 4  # the top end stays in the last leaf
+    tree.set(np.array([2]), 0.5)  # an update recomputes every sum above it
+    assert tree.total == 3.0 and tree.nodes[2] == 1.5
+
+
+def memory(capacity=8, history=1, alpha=0.5, epsilon=0.25, seed=0):
+    return PrioritizedReplayMemory(capacity, (2,), np.float32, history,
+                                   np.random.default_rng(seed), alpha=alpha, epsilon=epsilon)
+
+
+def filled(count, **kwargs):
+    mem = memory(**kwargs)
+    mem.start_episode(np.zeros(2, np.float32))
+    for i in range(count):
+        mem.add(i % 3, float(i), np.full(2, i + 1, np.float32), terminal=False)
+    return mem
+
+
+def test_priorities_probabilities_and_weights_of_a_hand_computed_case():
+    mem = filled(4)
+    # new transitions enter at the largest priority so far (1 at first): P = 1/4 each
+    np.testing.assert_allclose(mem.probabilities([0, 1, 2, 3]), [0.25] * 4)
+    assert mem.probabilities([4])[0] == 0  # the newest frame has no next one yet
+    _, _, ticket = mem.sample_prioritized(4, beta=0.5)
+    # p = (|delta| + 0.25) ** 0.5 gives 1, 2, 0.5, 3 for these TD errors
+    by_slot = {0: 0.75, 1: -3.75, 2: 0.0, 3: 8.75}
+    mem.update_priorities(ticket, [by_slot[int(i)] for i in ticket[0]])
+    np.testing.assert_allclose(mem.tree.leaves([0, 1, 2, 3]), [1, 2, 0.5, 3])
+    np.testing.assert_allclose(mem.probabilities([0, 1, 2, 3]), np.array([2, 4, 1, 6]) / 13)
+    assert mem.max_priority == 3.0
+    mem.add(0, 0.0, np.zeros(2, np.float32), terminal=False)  # slot 4 enters at 3
+    np.testing.assert_allclose(mem.tree.leaves([4]), [3.0])
+    # weights: (N P(i)) ** -beta over the batch's largest, N = 5 transitions, total 9.5
+    batch, weights, (idx, _) = mem.sample_prioritized(64, beta=0.5)
+    priorities = np.array([1, 2, 0.5, 3, 3])[idx]
+    expected = (5 * priorities / 9.5) ** -0.5
+    np.testing.assert_allclose(weights, expected / expected.max(), rtol=1e-6)
+    assert set(idx.tolist()) == {0, 1, 2, 3, 4} and weights[idx == 2][0] == 1.0
+    np.testing.assert_array_equal(batch[2], np.array([0, 1, 2, 3, 0], np.float32)[idx])
+
+
+def test_draws_follow_the_probabilities():
+    mem = filled(4)
+    _, _, ticket = mem.sample_prioritized(4, beta=1.0)
+    by_slot = {0: 0.75, 1: 3.75, 2: 0.0, 3: 8.75}
+    mem.update_priorities(ticket, [by_slot[int(i)] for i in ticket[0]])
+    draws = np.concatenate([mem.sample_prioritized(64, 1.0)[2][0] for _ in range(500)])
+    frequencies = np.bincount(draws, minlength=5) / draws.size
+    expected = np.array([2, 4, 1, 6, 0]) / 13
+    sigma = np.sqrt(expected * (1 - expected) / draws.size)
+    assert np.all(np.abs(frequencies - expected) <= 4 * sigma + 1e-12), frequencies
+
+
+def test_slots_that_cannot_be_sampled_have_no_priority():
+    mem = memory(capacity=6, history=3)
+    mem.start_episode(np.zeros(2, np.float32))
+    for i in range(3):
+        mem.add(0, 1.0, np.full(2, i + 1, np.float32), terminal=i == 2)  # ends at slot 3
+    mem.start_episode(np.full(2, 9, np.float32))  # slot 4
+    mem.add(0, 1.0, np.full(2, 10, np.float32), terminal=False)  # slot 5
+    mem.add(0, 1.0, np.full(2, 11, np.float32), terminal=False)  # wraps: slot 0 written
+    # slot 0: no next frame yet; slots 1 and 2: their stacks would cross the cursor (at 1);
+    # slot 3: an episode's last frame, never a start
+    np.testing.assert_array_equal(mem.tree.leaves(np.arange(6)) > 0,
+                                  [False, False, False, False, True, True])
+    assert np.array_equal(mem._sampleable(np.arange(6)), mem.tree.leaves(np.arange(6)) > 0)
+
+
+def test_a_slot_written_again_since_it_was_drawn_keeps_its_new_priority():
+    mem = filled(7)  # slots 0..6 transitions, slot 7 the newest frame
+    _, _, ticket = mem.sample_prioritized(64, beta=1.0)
+    assert 0 in ticket[0]
+    mem.add(0, 0.0, np.zeros(2, np.float32), terminal=False)  # slot 0 written again
+    mem.update_priorities(ticket, np.full(ticket[0].size, 8.75))  # p = 3 for the others
+    leaves = mem.tree.leaves(np.arange(8))
+    assert leaves[0] == 0.0  # the new slot 0 has no next frame yet: not given p = 3
+    np.testing.assert_allclose(leaves[np.unique(ticket[0][ticket[0] != 0])], 3.0)
+    np.testing.assert_allclose(leaves[7], 1.0)  # the transition added before the update
+
+
+def mlp_config(**changes):
+    return preset("cartpole").replace(hidden_units=(8,), batch_size=4, seed=0, **changes)
+
+
+def test_the_loss_is_the_mean_of_the_weighted_sample_losses():
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(4, 4)).astype(np.float32)
+    batch = (states, np.array([0, 1, 0, 1]), rng.normal(size=4).astype(np.float32),
+             rng.normal(size=(4, 4)).astype(np.float32), np.zeros(4, np.float32),
+             np.full(4, 0.99, np.float32), np.zeros((4, 4), np.int32))
+    weights = np.array([1.0, 0.5, 0.25, 0.0], np.float32)
+    config = mlp_config(replay="prioritized", max_steps=100, loss="huber")
+    prioritized = DeepQNetwork(2, input_dimension=(4,), config=config, input_dtype="float32")
+    uniform = DeepQNetwork(2, input_dimension=(4,), config=mlp_config(loss="huber"),
+                           input_dtype="float32")
+    uniform.model.set_weights(prioritized.model.get_weights())
+    uniform.update_target()
+    (loss,), errors = prioritized.train_burst((*batch, weights))
+    delta = np.abs(errors[0])
+    huber = np.where(delta <= 1, 0.5 * delta ** 2, delta - 0.5)
+    assert loss == pytest.approx(np.mean(weights * huber), rel=1e-5)
+    # the TD errors are those of the batch the uniform net trains on, before the step
+    (uniform_loss,), uniform_errors = uniform.train_burst(batch)
+    np.testing.assert_allclose(errors, uniform_errors, rtol=1e-5)
+    assert uniform_loss == pytest.approx(np.mean(huber), rel=1e-5)
+
+
+def test_the_agent_anneals_beta_and_writes_the_td_errors_as_priorities():
+    config = mlp_config(replay="prioritized", max_steps=1000, memory_size=64,
+                        learner_thread=True, priority_beta=0.4)
+    agent = Agent(2, input_dimension=(4,), config=config, frame_dtype=np.float32)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        agent.store_transition(rng.normal(size=4), int(rng.integers(2)), 1.0,
+                               rng.normal(size=4), False)
+    agent.step_count = 500
+    assert agent.priority_beta() == pytest.approx(0.7)
+    agent.learn(3)
+    agent.wait()  # the burst's TD errors come back as the sampled slots' priorities
+    assert agent.tickets == []
+    idx = np.arange(20)
+    changed = agent.memory.tree.leaves(idx) != 1.0
+    assert changed.sum() >= 5
+    assert np.all(agent.memory.tree.leaves(idx)[changed] > 0)
+    agent.step_count = 5000
+    assert agent.priority_beta() == 1.0
+
+
+@pytest.mark.parametrize("changes, fragment", [
+    ({"num_envs": 2}, "one env"),
+    ({"max_steps": None}, "set one of them"),
+])
+def test_prioritized_replay_refusals(changes, fragment):
+    with pytest.raises(UserError, match=fragment):
+        mlp_config(**{"replay": "prioritized", "max_steps": 100, **changes}).validate()
+
+
+RUN = ["--config", "cartpole", "--seed", "0", "--set", "tensorboard=0", "deterministic=1",
+       "plot_every=0", "learn_start=100", "max_steps=600", "replay=prioritized",
+       "final_eval_episodes=0", "eval_every=0"]
+
+
+def test_a_stopped_and_resumed_prioritized_run_equals_the_uninterrupted_one(tmp_path):
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    assert run_main(*RUN, "--run-dir", whole).returncode == 0
+    first = run_main(*RUN, "--run-dir", parts, "--steps", "300")
+    assert first.returncode == 0, first.stderr[-2000:]
+    resumed = run_main("--load", parts / "checkpoint.h5", "--json")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 600
+    # the priorities and the largest one are in the replay file, and equal
+    assert checkpoint.differences(whole / "checkpoint.h5", parts / "checkpoint.h5") == []
+    with np.load(checkpoint.replay_path(whole / "checkpoint.h5")) as arrays:
+        priorities = arrays["priorities"]
+        assert arrays["priority_meta"][0] > 1.0  # TD errors have raised the largest
+        assert len(np.unique(priorities[priorities > 0])) > 100  # not all at one value

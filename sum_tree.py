@@ -25,10 +25,10 @@ class SumTree:
     def set(self, idx, values):
         pos = np.asarray(idx, np.int64) + self.size
         self.nodes[pos] = values
-        pos = np.unique(pos // 2)
-        while pos[0] > 0:
+        pos = pos // 2
+        while pos.size and pos[0] > 0:  # a parent met twice gets the same sum twice
             self.nodes[pos] = self.nodes[2 * pos] + self.nodes[2 * pos + 1]
-            pos = np.unique(pos // 2)
+            pos = pos // 2
 
     def find(self, mass):
         """The leaf in which each cumulative `mass` (0 <= mass < total) falls: never an empty

@@ -147,7 +147,7 @@ class Agent:
         config = self.config
         if self.prioritized:
             batch, weights, ticket = self.memory.sample_prioritized(
-                times * config.batch_size, self.priority_beta())
+                times * config.batch_size, self.priority_beta(), minibatches=times)
             self.tickets.append(ticket)
         else:
             batch = self.memory.sample(times * config.batch_size)

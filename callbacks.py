@@ -216,6 +216,9 @@ class TrainingVideo(Callback):
     def __init__(self, folder):
         self.folder = folder
 
+    def on_start(self, loop):
+        video.held_path(self.folder, "train").unlink(missing_ok=True)  # a kill's leftover
+
     def on_episode_end(self, loop, game):
         video.name_held(self.folder, "train", loop.run.episode)
 

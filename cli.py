@@ -169,7 +169,10 @@ def replay_bytes(config, pipeline):
     frame = pipeline.frame_dtype.itemsize
     for size in pipeline.frame_shape:
         frame *= size
-    return config.memory_size * (frame + 4 + 4 + 3)  # frame, action, reward, 3 flags
+    slots = config.memory_size * (frame + 4 + 4 + 3)  # frame, action, reward, 3 flags
+    if config.replay == "prioritized":  # the sum tree: 2 float64 nodes a leaf, 2^k leaves
+        slots += 16 << max(0, (config.memory_size - 1).bit_length())
+    return slots
 
 
 def check_memory(config, pipeline):

@@ -256,28 +256,40 @@ class PrioritizedReplayMemory(ReplayMemory):
         return super().nbytes + self.tree.nbytes
 
     def _write(self, frame, start):
-        i = super()._write(frame, start)
         self.writes += 1
-        # slot i has no next frame yet; the next history - 1 stacks now cross the cursor
-        self.tree.set(np.arange(i, i + min(self.history, self.capacity)) % self.capacity, 0.0)
-        return i
+        return super()._write(frame, start)
+
+    def _closed(self, i):
+        """The slots that slot i's write leaves unsampleable: i itself (no next frame yet)
+        and the next history - 1, whose stacks now cross the cursor."""
+        return np.arange(i, i + min(self.history, self.capacity)) % self.capacity
+
+    def start_episode(self, frame):
+        super().start_episode(frame)
+        self.tree.set(self._closed((self.cursor - 1) % self.capacity), 0.0)
 
     def add(self, action, reward, next_frame, terminal, episode_end=None):
         last = (self.cursor - 1) % self.capacity
         super().add(action, reward, next_frame, terminal, episode_end)
-        self.tree.set(np.array([last]), self.max_priority)
+        closed = self._closed((self.cursor - 1) % self.capacity)
+        values = np.zeros(closed.size + 1)
+        values[0] = self.max_priority  # `last` has its next frame: it enters at the largest
+        self.tree.set(np.concatenate([[last], closed]), values)
 
-    def sample_prioritized(self, batch_size, beta):
-        """(`sample`'s arrays, importance-sampling weights, a ticket for `update_priorities`).
-        One draw in each of batch_size equal strata of the priority mass (Schaul's), in random
-        order; weights (N P(i))^-beta over the batch's largest (as Dopamine normalises)."""
+    def sample_prioritized(self, batch_size, beta, minibatches=1):
+        """(`sample`'s arrays, importance-sampling weights, a ticket for `update_priorities`)
+        for `minibatches` minibatches of batch_size / minibatches, one after the other. Each
+        minibatch takes one draw in each of its equal strata of the priority mass (Schaul's)
+        and its weights (N P(i))^-beta over its own largest (as Dopamine normalises)."""
         if self.tree.total <= 0:
             raise ValueError("no transition in the replay memory can be sampled yet")
-        mass = (np.arange(batch_size) + self.rng.random(batch_size)) * (self.tree.total / batch_size)
-        idx = self.tree.find(self.rng.permutation(mass))
+        size = batch_size // minibatches
+        strata = np.arange(size) + self.rng.random((minibatches, size))
+        idx = self.tree.find((strata * (self.tree.total / size)).ravel())
         probabilities = self.tree.leaves(idx) / self.tree.total
-        weights = (len(self) * probabilities) ** -beta
-        return (self.transitions_at(idx), (weights / weights.max()).astype(np.float32),
+        weights = ((len(self) * probabilities) ** -beta).reshape(minibatches, size)
+        weights /= weights.max(axis=1, keepdims=True)
+        return (self.transitions_at(idx), weights.ravel().astype(np.float32),
                 (idx, self.writes))
 
     def probabilities(self, idx):
@@ -286,11 +298,12 @@ class PrioritizedReplayMemory(ReplayMemory):
 
     def update_priorities(self, ticket, td_errors):
         """The sampled transitions' new priorities from their TD errors; a slot written again
-        since it was sampled keeps the priority its new transition has."""
+        since it was sampled, or no longer sampleable, keeps the priority it has now."""
         idx, writes = ticket
         since = min(self.writes - writes, self.capacity)
         first = (self.cursor - since) % self.capacity  # the first slot written since
-        kept = (idx - first) % self.capacity >= since
+        # nor do slots the writes since have closed (their stacks now cross the cursor)
+        kept = ((idx - first) % self.capacity >= since) & self._sampleable(idx)
         priorities = (np.abs(np.asarray(td_errors, np.float64)) + self.epsilon) ** self.alpha
         idx, priorities = idx[kept], priorities[kept]
         if idx.size:

@@ -101,6 +101,33 @@ def test_a_slot_written_again_since_it_was_drawn_keeps_its_new_priority():
     np.testing.assert_allclose(leaves[7], 1.0)  # the transition added before the update
 
 
+def test_a_slot_whose_stack_now_crosses_the_cursor_is_not_given_a_priority_back():
+    mem = memory(capacity=8, history=4)
+    mem.start_episode(np.zeros(2, np.float32))
+    for i in range(12):  # full, wrapped
+        mem.add(0, 1.0, np.full(2, i + 1, np.float32), terminal=False)
+    _, _, ticket = mem.sample_prioritized(64, beta=1.0)
+    mem.add(0, 1.0, np.zeros(2, np.float32), terminal=False)  # the cursor moves on by one
+    mem.update_priorities(ticket, np.full(ticket[0].size, 8.75))
+    every = np.arange(8)
+    np.testing.assert_array_equal(mem.tree.leaves(every) > 0, mem._sampleable(every))
+
+
+def test_each_minibatch_of_a_burst_is_stratified_and_normalised_on_its_own():
+    mem = filled(7)
+    _, _, ticket = mem.sample_prioritized(7, beta=1.0)
+    mem.update_priorities(ticket, np.array([0.0, 0.75, 3.75, 8.75, 0.75, 3.75, 8.75])[ticket[0]])
+    _, weights, (idx, _) = mem.sample_prioritized(8, beta=1.0, minibatches=4)
+    assert len({tuple(row) for row in idx.reshape(4, 2)}) > 1  # rows with other smallest p
+    for k in range(4):
+        row, slots = weights[2 * k:2 * (k + 1)], idx[2 * k:2 * (k + 1)]
+        assert row.max() == 1.0
+        p = mem.tree.leaves(slots)
+        np.testing.assert_allclose(row, p.min() / p, rtol=1e-6)  # beta 1: w ~ 1 / P
+        # one draw in each half of the mass: the cumulative mass before each draw rises
+        assert np.all(np.diff(slots) >= 0)
+
+
 def mlp_config(**changes):
     return preset("cartpole").replace(hidden_units=(8,), batch_size=4, seed=0, **changes)
 
@@ -132,19 +159,32 @@ def test_the_agent_anneals_beta_and_writes_the_td_errors_as_priorities():
     config = mlp_config(replay="prioritized", max_steps=1000, memory_size=64,
                         learner_thread=True, priority_beta=0.4)
     agent = Agent(2, input_dimension=(4,), config=config, frame_dtype=np.float32)
+    assert agent.learner is not None  # the threaded path: errors come back on a join
+    written = []
+    update = agent.memory.update_priorities
+    agent.memory.update_priorities = lambda ticket, errors: (
+        written.append((ticket[0].copy(), np.asarray(errors))), update(ticket, errors))
     rng = np.random.default_rng(1)
-    for _ in range(20):
-        agent.store_transition(rng.normal(size=4), int(rng.integers(2)), 1.0,
-                               rng.normal(size=4), False)
+
+    def store(count):
+        for _ in range(count):
+            agent.store_transition(rng.normal(size=4), int(rng.integers(2)), 1.0,
+                                   rng.normal(size=4), False)
+    store(20)
     agent.step_count = 500
     assert agent.priority_beta() == pytest.approx(0.7)
     agent.learn(3)
-    agent.wait()  # the burst's TD errors come back as the sampled slots' priorities
-    assert agent.tickets == []
-    idx = np.arange(20)
-    changed = agent.memory.tree.leaves(idx) != 1.0
-    assert changed.sum() >= 5
-    assert np.all(agent.memory.tree.leaves(idx)[changed] > 0)
+    store(2)  # the env steps on while the burst trains
+    assert written == []  # not before the burst is joined
+    agent.learn(3)  # the burst in flight is joined and its priorities written first
+    assert len(written) == 1 and len(agent.tickets) == 1
+    agent.wait()
+    assert agent.tickets == [] and len(written) == 2
+    idx, errors = written[1]
+    assert idx.size == errors.size == 3 * config.batch_size
+    last = {int(i): e for i, e in zip(idx, errors)}  # a slot drawn twice: its last error
+    expected = (np.abs(list(last.values())) + config.priority_epsilon) ** config.priority_alpha
+    np.testing.assert_allclose(agent.memory.tree.leaves(list(last)), expected, rtol=1e-6)
     agent.step_count = 5000
     assert agent.priority_beta() == 1.0
 

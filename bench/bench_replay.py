@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def filled_agent(preset_name, replay):
+def filled_agent(preset_name, replay, memory_size=None):
     import numpy as np
     import cli
     import environment
@@ -27,6 +27,8 @@ def filled_agent(preset_name, replay):
     cli.quiet_tensorflow()
     config = preset(preset_name).replace(replay=replay, seed=0, max_steps=100_000,
                                          learner_thread=False)
+    if memory_size:
+        config = config.replace(memory_size=memory_size, learn_start=0)
     env, pipeline = environment.make_gym_env(config)  # the preset's own shapes and bounds
     space = env.observation_space
     bounds = (space.low, space.high) if config.normalize_inputs else None
@@ -79,8 +81,9 @@ def cycle(agent, frames):
     agent.wait()
 
 
-def bench(preset_name, rounds, calls):
-    agents = {replay: filled_agent(preset_name, replay) for replay in ("uniform", "prioritized")}
+def bench(preset_name, rounds, calls, memory_size=None):
+    agents = {replay: filled_agent(preset_name, replay, memory_size)
+              for replay in ("uniform", "prioritized")}
     for agent, frames in agents.values():
         for _ in range(5):
             cycle(agent, frames)  # traced and warm

@@ -91,7 +91,7 @@ def test_step_cost_times_acting_greedily(tmp_path):
 
 def test_the_replay_bench_times_both_memories_on_the_presets_cycle():
     import bench_replay
-    result = bench_replay.bench("cartpole", rounds=1, calls=2)
+    result = bench_replay.bench("cartpole", rounds=1, calls=2, memory_size=3000)
     assert result["replay_bytes"]["prioritized"] - result["replay_bytes"]["uniform"] == \
         result["tree_bytes"] == 16 << (result["memory_size"] - 1).bit_length()
     assert (result["train_every"], result["gradient_steps"]) == (1, 1)  # the preset's cycle

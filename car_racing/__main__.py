@@ -3,7 +3,7 @@
     python -m car_racing [--steps N] [main.py options]    train with the car_racing preset
     python -m car_racing --load RUN/checkpoint.h5 ...     resume, or --evaluate N
     python -m car_racing results --load RUN/best.h5       the report's 100-episode test
-    python -m car_racing plot RUN [RUN ...] [--out F]     training figure; several: comparison
+    python -m car_racing plot RUN [RUN ...] [--out F] [--by steps]   training figure; several: comparison
     python -m car_racing sweep --grid KEY=V1,V2 --seeds N  configurations and seeds on Ray Tune
 """
 import argparse
@@ -27,6 +27,8 @@ def plot(argv):
     parser = argparse.ArgumentParser(prog="python -m car_racing plot")
     parser.add_argument("runs", nargs="+", help="run folders (with log.csv)")
     parser.add_argument("--out", help="comparison figure path (default compare.png here)")
+    parser.add_argument("--by", choices=("episode", "steps"), default="episode",
+                        help="the comparison's x axis: episode (figure 31) or agent steps")
 
     def error(message):
         raise UserError(f"{message} (see python -m car_racing plot --help)")
@@ -39,7 +41,7 @@ def plot(argv):
         for path in training_figure(run):
             print(path)
     if len(args.runs) > 1:
-        print(compare_figure(args.runs, args.out or "compare.png"))
+        print(compare_figure(args.runs, args.out or "compare.png", args.by))
     return 0
 
 

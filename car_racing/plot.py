@@ -40,15 +40,25 @@ def training_figure(run_dir, filename=None):
     return [filename]
 
 
-def compare_figure(run_dirs, filename):
-    """The 100-episode averages of several runs on one figure, labelled by folder name."""
+def average_curve(run_dir, by="episode"):
+    """(x, 100-episode running average of the scores): x the episode, or the agent steps done
+    when each episode ended (`by="steps"`)."""
+    rows = read_log(Path(run_dir) / "log.csv")
+    scores = np.array([float(r["score"]) for r in rows])
+    x = (np.array([int(r["steps"]) for r in rows]) if by == "steps"
+         else np.arange(1, len(scores) + 1))
+    return x, running_average(scores, AVERAGE_WINDOW)
+
+
+def compare_figure(run_dirs, filename, by="episode"):
+    """The 100-episode averages of several runs on one figure, labelled by folder name, against
+    the episode (the report's figure 31) or the agent steps at each episode's end (`by="steps"`:
+    runs whose episodes differ in length compared at the same budget)."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for run_dir in run_dirs:
-        scores = _scores(run_dir)
-        ax.plot(np.arange(1, len(scores) + 1), running_average(scores, AVERAGE_WINDOW),
-                linewidth=1.5, label=Path(run_dir).name)
+        ax.plot(*average_curve(run_dir, by), linewidth=1.5, label=Path(run_dir).name)
     ax.axhline(SOLVED, color="grey", linestyle="--", linewidth=0.8)
-    ax.set_xlabel("episode")
+    ax.set_xlabel("agent steps" if by == "steps" else "episode")
     ax.set_ylabel(f"average score (last {AVERAGE_WINDOW})")
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -66,11 +66,13 @@ def results(argv, reports):
     which = f"the last {len(kept)} of {len(scores)}" if args.last else f"{len(scores)}"
     solved = "solved (>= 900)" if kept.mean() >= 900 else "not solved (900 needed)"
     print(f"{which} test episodes: {kept.mean():.1f} ± {kept.std():.1f} "
-          f"(max {kept.max():.1f}, min {kept.min():.1f}); {solved}")
+          f"(max {kept.max():.1f}, median {np.median(kept):.1f}, min {kept.min():.1f}); {solved}")
     for path in paths + [out / "test_scores.csv"]:
         print(path)
     if args.json:
         print(json.dumps({"mean": float(kept.mean()), "std": float(kept.std()),
+                          "median": float(np.median(kept)), "min": float(kept.min()),
+                          "max": float(kept.max()),
                           "episodes": len(kept), "played": len(scores), "complete": True,
                           "solved": bool(kept.mean() >= 900), "scores": scores.tolist(),
                           "env_id": config.env_id, "checkpoint": args.load}))

@@ -1,6 +1,6 @@
 """Report 003's settings: `CarConfig`, the core's `Config` with the car report's own fields,
 and its preset (appendix D)."""
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import ClassVar
 
 from config import Config, setting
@@ -51,5 +51,17 @@ PRESET = CarConfig(
     watchdog_steps=0, action_repeat=3, num_envs=2, eval_every=25_000, eval_episodes=5,
     eval_frames=None, plot_every=50, checkpoint_every=25_000, max_episodes=100_000,
 )
-PRESETS = {"car_racing": PRESET}
-NOTES = {"car_racing": "report 003: CarRacing-v3 from pixels, 5 actions, the report's small CNN"}
+# Issue 15's tuned preset: the report's env, network, exploration and rewards, with Double and
+# Dueling DQN, 3-step returns, a gradient step every 2 agent steps (so 400k steps fit a sitting
+# on 2 cores), the learning rate halved every 50k training steps, and the best network kept by
+# 10-episode evaluations (whole episodes) rather than by the early-stopped training average.
+FAST = replace(
+    PRESET, dueling=True, double_dqn=True, n_step=3, train_every=2, lr_decay_rate=0.5,
+    lr_decay_steps=50_000, learner_thread=True, precision="auto", best_by="eval",
+    eval_every=20_000, eval_episodes=10, max_steps=400_000,
+)
+PRESETS = {"car_racing": PRESET, "car_racing_fast": FAST}
+NOTES = {"car_racing": "report 003: CarRacing-v3 from pixels, 5 actions, the report's small CNN",
+         "car_racing_fast": "report 003 tuned (issue 15): Double + Dueling DQN, 3-step returns, "
+                            "a gradient step every 2 steps, lr halved every 50k training steps, "
+                            "best by evaluation, 400k steps"}

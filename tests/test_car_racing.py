@@ -178,12 +178,15 @@ def test_the_replay_holds_the_increment_and_the_log_the_raw_score(tmp_path):
 
 def test_results_and_resume(car_run, tmp_path):
     run_dir, _ = car_run
-    result = run_car("results", "--load", run_dir / "checkpoint.h5", "--episodes", "2",
+    result = run_car("results", "--load", run_dir / "checkpoint.h5", "--episodes", "3",
                      "--out", tmp_path, "--json")
     assert result.returncode == 0, result.stderr[-3000:]
     assert " ± " in result.stdout
     summary = json.loads(result.stdout.strip().splitlines()[-1])
-    assert summary["episodes"] == 2 and len(summary["scores"]) == 2
+    assert summary["episodes"] == 3 and len(summary["scores"]) == 3
+    assert summary["median"] == pytest.approx(np.median(summary["scores"]))
+    assert summary["min"] == min(summary["scores"]) and summary["max"] == max(summary["scores"])
+    assert f"median {np.median(summary['scores']):.1f}" in result.stdout
     for name in ("test_scores.png", "test_histogram.png", "test_scores.csv"):
         assert (tmp_path / name).stat().st_size > 0
     resumed = run_car("--load", run_dir / "checkpoint.h5", "--steps", "40", "--json")
@@ -228,3 +231,52 @@ def test_best_by_avg100_keeps_best_h5_instead_of_the_evaluations_best():
     by_eval = car_callbacks(CAR.replace(best_by="eval"), callbacks.standard(CAR, (None, None)))
     assert not any(isinstance(c, KeepBestAverage) for c in by_eval)
     assert next(c for c in by_eval if isinstance(c, callbacks.Evaluations)).keep_best
+
+
+def test_the_comparison_plots_by_episode_or_by_agent_steps(car_run, tmp_path):
+    from car_racing.plot import average_curve
+    run_dir, _ = car_run
+    rows = list(csv.DictReader(open(run_dir / "log.csv")))
+    episodes, average = average_curve(run_dir)
+    steps, same = average_curve(run_dir, by="steps")
+    assert list(episodes) == list(range(1, len(rows) + 1))
+    assert list(steps) == [int(r["steps"]) for r in rows] and steps[-1] > len(rows)
+    assert average[-1] == pytest.approx(np.mean([float(r["score"]) for r in rows][-100:]))
+    assert list(same) == list(average)
+    out = tmp_path / "compare.png"
+    result = run_car("plot", run_dir, run_dir, "--by", "steps", "--out", out)
+    assert result.returncode == 0 and out.stat().st_size > 0, result.stderr[-2000:]
+
+
+def test_the_fast_preset_keeps_the_report_and_changes_only_its_levers():
+    from dataclasses import asdict
+    from car_racing.settings import FAST, PRESETS
+    assert PRESETS["car_racing"] is CAR and PRESETS["car_racing_fast"] is FAST
+    faithful, fast = asdict(CAR), asdict(FAST)
+    changed = {name for name in faithful if faithful[name] != fast[name]}
+    assert changed == {"dueling", "double_dqn", "n_step", "train_every", "lr_decay_rate",
+                       "lr_decay_steps", "learner_thread", "precision", "best_by",
+                       "eval_every", "eval_episodes", "max_steps"}
+    # the report's own values (appendix D) stay in the faithful preset
+    assert (CAR.dueling, CAR.double_dqn, CAR.n_step, CAR.train_every) == (False, False, 1, 1)
+    assert (CAR.lr_decay_rate, CAR.lr_decay_steps, CAR.best_by) == (0.7, 200_000, "avg100")
+
+
+def test_the_fast_preset_trains_resumes_and_keeps_its_best_by_evaluation(tmp_path):
+    run_dir = tmp_path / "fast"
+    small = ("memory_size=2000", "learn_start=100", "eval_every=150", "eval_episodes=1",
+             "plot_every=0")
+    result = run_car("--config", "car_racing_fast", "--steps", "300", "--seed", "0",
+                     "--run-dir", run_dir, "--json", "--set", *small)
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert summary["steps"] == 300 and summary["training_count"] > 0
+    assert 0 < summary["training_count"] <= 300 // 2  # a gradient step every 2 agent steps
+    assert list(run_dir.glob("*_best.h5")) and not (run_dir / "best.h5").exists()
+    import keras
+    model = keras.models.load_model(run_dir / "checkpoint.h5", compile=False)
+    names = [layer.name for layer in model.layers]
+    assert "conv1" in names and any("value" in name for name in names), names
+    resumed = run_car("--load", run_dir / "checkpoint.h5", "--steps", "40", "--json")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 340

@@ -153,9 +153,10 @@ def test_a_report_checkpoint_needs_its_report(tmp_path, tiny_config):
         checkpoint.inspect(path, {"car_racing": broken_package})
 
 
-@pytest.mark.parametrize("name", [*config_module.PRESETS, "car_racing"])
+@pytest.mark.parametrize("name", [*config_module.PRESETS, "car_racing", "car_racing_fast"])
 def test_show_lists_every_setting_with_a_value_that_set_reads_back_as_it_is(name):
-    config = CAR if name == "car_racing" else preset(name)
+    from car_racing.settings import PRESETS as CAR_PRESETS
+    config = CAR_PRESETS[name] if name in CAR_PRESETS else preset(name)
     lines = config_module.show(config, name).splitlines()
     assert len(lines) == 1 + len(fields(config))
     for item, line in zip(fields(config), lines[1:]):

@@ -34,6 +34,8 @@ def plot(argv):
         raise UserError(f"{message} (see python -m car_racing plot --help)")
     parser.error = error
     args = parser.parse_args(argv)
+    if args.by == "steps" and len(args.runs) < 2:
+        raise UserError("--by steps is the comparison's axis: give two or more run folders")
     for run in args.runs:
         if not (Path(run) / "log.csv").exists():
             raise UserError(f"{run}: no log.csv there; give a run folder made by training")

@@ -43,6 +43,8 @@ def training_figure(run_dir, filename=None):
 def average_curve(run_dir, by="episode"):
     """(x, 100-episode running average of the scores): x the episode, or the agent steps done
     when each episode ended (`by="steps"`)."""
+    if by not in ("episode", "steps"):
+        raise ValueError(f"by={by!r}: episode or steps")
     rows = read_log(Path(run_dir) / "log.csv")
     scores = np.array([float(r["score"]) for r in rows])
     x = (np.array([int(r["steps"]) for r in rows]) if by == "steps"

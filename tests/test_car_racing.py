@@ -233,7 +233,7 @@ def test_best_by_avg100_keeps_best_h5_instead_of_the_evaluations_best():
     assert next(c for c in by_eval if isinstance(c, callbacks.Evaluations)).keep_best
 
 
-def test_the_comparison_plots_by_episode_or_by_agent_steps(car_run, tmp_path):
+def test_the_comparison_plots_by_episode_or_by_agent_steps(car_run, tmp_path, monkeypatch):
     from car_racing.plot import average_curve
     run_dir, _ = car_run
     rows = list(csv.DictReader(open(run_dir / "log.csv")))
@@ -243,9 +243,15 @@ def test_the_comparison_plots_by_episode_or_by_agent_steps(car_run, tmp_path):
     assert list(steps) == [int(r["steps"]) for r in rows] and steps[-1] > len(rows)
     assert average[-1] == pytest.approx(np.mean([float(r["score"]) for r in rows][-100:]))
     assert list(same) == list(average)
+    import car_racing.__main__ as command
+    from car_racing import plot
+    axes = []
+    monkeypatch.setattr(plot.plt, "close", lambda fig: axes.extend(fig.axes))  # keep the figure
     out = tmp_path / "compare.png"
-    result = run_car("plot", run_dir, run_dir, "--by", "steps", "--out", out)
-    assert result.returncode == 0 and out.stat().st_size > 0, result.stderr[-2000:]
+    assert command.plot([str(run_dir), str(run_dir), "--by", "steps", "--out", str(out)]) == 0
+    compare = next(ax for ax in axes if ax.get_xlabel() == "agent steps")
+    assert list(compare.lines[0].get_xdata()) == list(steps) and out.stat().st_size > 0
+    assert "give two or more" in run_car("plot", run_dir, "--by", "steps").stderr
 
 
 def test_the_fast_preset_keeps_the_report_and_changes_only_its_levers():
@@ -271,12 +277,12 @@ def test_the_fast_preset_trains_resumes_and_keeps_its_best_by_evaluation(tmp_pat
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads(result.stdout.strip().splitlines()[-1])
     assert summary["steps"] == 300 and summary["training_count"] > 0
-    assert 0 < summary["training_count"] <= 300 // 2  # a gradient step every 2 agent steps
+    assert 0 < summary["training_count"] <= (300 - 100) // 2 + 1  # one every 2 agent steps
     assert list(run_dir.glob("*_best.h5")) and not (run_dir / "best.h5").exists()
     import keras
     model = keras.models.load_model(run_dir / "checkpoint.h5", compile=False)
     names = [layer.name for layer in model.layers]
-    assert "conv1" in names and any("value" in name for name in names), names
+    assert "conv1" in names and {"value", "advantage"} <= set(names), names
     resumed = run_car("--load", run_dir / "checkpoint.h5", "--steps", "40", "--json")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 340

@@ -459,7 +459,8 @@ def test_help_lists_every_preset_with_its_line():
     from config import PRESET_NOTES
     result = run_main("--help")
     assert result.returncode == 0
-    for name, note in [*PRESET_NOTES.items(), ("car_racing", "report 003")]:
+    for name, note in [*PRESET_NOTES.items(), ("car_racing", "report 003"),
+                       ("car_racing_fast", "report 003 tuned")]:
         assert any(line.split()[:1] == [name] and note in line
                    for line in result.stdout.splitlines()), name
 

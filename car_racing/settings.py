@@ -1,6 +1,6 @@
 """Report 003's settings: `CarConfig`, the core's `Config` with the car report's own fields,
 and its preset (appendix D)."""
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import ClassVar
 
 from config import Config, setting
@@ -55,8 +55,8 @@ PRESET = CarConfig(
 # Dueling DQN, 3-step returns, a gradient step every 2 agent steps (so 400k steps fit a sitting
 # on 2 cores), the learning rate halved every 50k training steps, and the best network kept by
 # 10-episode evaluations (whole episodes) rather than by the early-stopped training average.
-FAST = replace(
-    PRESET, dueling=True, double_dqn=True, n_step=3, train_every=2, lr_decay_rate=0.5,
+FAST = PRESET.replace(
+    dueling=True, double_dqn=True, n_step=3, train_every=2, lr_decay_rate=0.5,
     lr_decay_steps=50_000, learner_thread=True, precision="auto", best_by="eval",
     eval_every=20_000, eval_episodes=10, max_steps=400_000,
 )

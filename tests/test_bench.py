@@ -97,3 +97,29 @@ def test_the_replay_bench_times_both_memories_on_the_presets_cycle():
     assert (result["train_every"], result["gradient_steps"]) == (1, 1)  # the preset's cycle
     assert all(result[f"{replay}_{part}_ms"] > 0 for replay in ("uniform", "prioritized")
                for part in ("cycle", "draw"))
+
+
+def test_the_lap_record_reads_tiles_and_frames_where_the_episode_ends():
+    import car_racing_laps
+    from car_racing.car_dqn import make_car_env
+    from car_racing.settings import PRESET
+    env, _ = make_car_env(PRESET, for_eval=True)
+    env = car_racing_laps.LapRecord(env)
+    env.reset(seed=0)
+    done = False
+    while not done:  # full gas straight on: off the road at the first bend, to the cap
+        _, _, terminated, truncated, _ = env.step(1)
+        done = terminated or truncated
+    car = env.unwrapped
+    assert env.laps == [(car.tile_visited_count, len(car.track), 1000, 0)]
+    assert 2 < car.tile_visited_count < 0.9 * len(car.track)
+    assert car_racing_laps.lap_class(car.tile_visited_count, len(car.track)) == "off"
+    env.close()
+
+
+def test_lap_classes_and_skipped_tiles():
+    import car_racing_laps
+    assert car_racing_laps.skipped_tiles([0, 1, 2, 5, 6]) == 2
+    assert car_racing_laps.skipped_tiles([0, 1, 2]) == 0
+    assert [car_racing_laps.lap_class(v, 300) for v in (300, 299, 270, 269)] == [
+        "lap", "near", "near", "off"]

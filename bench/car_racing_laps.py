@@ -5,8 +5,8 @@
 It plays the same episodes as `python -m car_racing results` (the same tracks, epsilon 0, whole
 episodes) and reads the env's tile count at each episode's end. CarRacing-v3 ends a lap only
 when every tile is visited (its 95% rule is checked only on a first visit of tile 0, which the
-start has already made), so a lap that skips one tile runs on to the 1,000-frame cap and scores
-1000 * visited / tiles - 100, about 890. The classes:
+start has already made: Gymnasium issue #1269, open), so a lap that skips one tile runs on to
+the 1,000-frame cap and scores 1000 * visited / tiles - 100, about 890. The classes:
   lap       every tile visited, the episode ended early (score 1000 - frames / 10)
   near      at least 90% of the tiles, the cap reached (a tile or a few skipped)
   off       under 90%: the car left the track and did not get back in time

@@ -99,12 +99,12 @@ def test_the_replay_bench_times_both_memories_on_the_presets_cycle():
                for part in ("cycle", "draw"))
 
 
-def test_the_lap_record_reads_tiles_and_frames_where_the_episode_ends():
+def test_the_lap_record_reads_tiles_and_frames_where_the_episode_ends(capsys):
     import car_racing_laps
     from car_racing.car_dqn import make_car_env
     from car_racing.settings import PRESET
     env, _ = make_car_env(PRESET, for_eval=True)
-    env = car_racing_laps.LapRecord(env)
+    env = car_racing_laps.LapRecord(env, trace=[1])
     env.reset(seed=0)
     done = False
     while not done:  # full gas straight on: off the road at the first bend, to the cap
@@ -114,6 +114,9 @@ def test_the_lap_record_reads_tiles_and_frames_where_the_episode_ends():
     assert env.laps == [(car.tile_visited_count, len(car.track), 1000, 0)]
     assert 2 < car.tile_visited_count < 0.9 * len(car.track)
     assert car_racing_laps.lap_class(car.tile_visited_count, len(car.track)) == "off"
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 334 // 40 and lines[0].startswith("episode 1 step 40: action 1, ")
+    assert all(f"of {len(car.track)}, skipped 0," in line for line in lines)
     env.close()
 
 

@@ -3,15 +3,19 @@
     python bench/car_racing_laps.py --load RUN/best.h5 [--episodes 100] [--seed S] [--trace K ...]
 
 It plays the same episodes as `python -m car_racing results` (the same tracks, epsilon 0, whole
-episodes) and reads the env's tile count at each episode's end. CarRacing-v3 ends a lap only
-when every tile is visited (its 95% rule is checked only on a first visit of tile 0, which the
-start has already made: Gymnasium issue #1269, open), so a lap that skips one tile runs on to
-the 1,000-frame cap and scores 1000 * visited / tiles - 100, about 890. The classes:
-  lap       every tile visited, the episode ended early (score 1000 - frames / 10)
-  near      at least 90% of the tiles, the cap reached (a tile or a few skipped)
+episodes) and reads the env's tile count at each episode's end. CarRacing-v3 ends an episode
+when every tile is visited, when the car leaves the playfield (-100), or at the 1,000-frame
+cap. Its 95% lap rule never fires: it is checked only when tile 0 is first touched, which
+happens at the start (Gymnasium issue #1269, open). So a lap that skips one tile of N drives
+on to the cap and scores 1000 * (N - 1) / N - 100, about 896. The classes:
+  lap       every tile visited (score 1000 - frames / 10)
+  near      at least 90% of the tiles, not all: the cap reached, or the playfield left
   off       under 90%: the car left the track and did not get back in time
+"skipped" counts the unvisited tiles behind the furthest visited one (a car that turns round
+onto the last tiles counts nearly all as skipped); "out" counts the playfield exits.
 --trace K prints test episode K (from 1) step by step: a line each time the skipped count
-changes and every 40th agent step, with the action, the speed and the wheels on the road.
+changes and every 40th agent step, with the action (steer, gas, brake), the speed and the
+wheels on the road.
 """
 import argparse
 import json
@@ -26,13 +30,13 @@ NEAR = 0.9
 
 
 class LapRecord(gym.Wrapper):
-    """Appends (tiles visited, track tiles, env frames, tiles skipped) at each episode's end:
-    skipped tiles are the unvisited ones behind the furthest visited tile. Episodes numbered
-    in `trace` (from 1) are printed step by step."""
+    """Appends (tiles visited, track tiles, env frames, tiles skipped, left the playfield) at
+    each episode's end. Episodes numbered in `trace` (from 1) are printed step by step, their
+    actions as rows of `table`."""
 
-    def __init__(self, env, trace=()):
+    def __init__(self, env, trace=(), table=None):
         super().__init__(env)
-        self.laps, self.trace = [], set(trace)
+        self.laps, self.trace, self.table = [], set(trace), table
         self.steps = self.skipped = 0
 
     def reset(self, **kwargs):
@@ -48,7 +52,9 @@ class LapRecord(gym.Wrapper):
         if terminated or truncated:
             frames = round(car.t * 50) - 1  # 1/50 s a frame; reset's step(None) is one
             skipped = skipped_tiles([tile.idx for tile in car.road if tile.road_visited])
-            self.laps.append((car.tile_visited_count, len(car.track), frames, skipped))
+            out = (terminated and car.tile_visited_count < len(car.track)
+                   and not info.get("early_stop"))
+            self.laps.append((car.tile_visited_count, len(car.track), frames, skipped, out))
         return observation, reward, terminated, truncated, info
 
     def print_step(self, car, action):
@@ -57,7 +63,8 @@ class LapRecord(gym.Wrapper):
         if skipped != self.skipped or self.steps % 40 == 0:
             speed = np.linalg.norm(car.car.hull.linearVelocity)
             on_road = sum(bool(wheel.tiles) for wheel in car.car.wheels)
-            print(f"episode {len(self.laps) + 1} step {self.steps}: action {action}, furthest "
+            shown = action if self.table is None else tuple(self.table[action].tolist())
+            print(f"episode {len(self.laps) + 1} step {self.steps}: action {shown}, furthest "
                   f"tile {max(visited)} of {len(car.track)}, skipped {skipped}, speed "
                   f"{speed:.0f}, wheels on road {on_road}", flush=True)
         self.skipped = skipped
@@ -75,10 +82,30 @@ def lap_class(visited, tiles):
     return "near" if visited >= NEAR * tiles else "off"
 
 
-def main(argv=None):
+def class_summary(scores, laps):
+    """{class: its episodes' count, mean score ± std, min, max, tile share, frames, skipped
+    tiles and playfield exits}, for the classes that occur."""
+    classes = [lap_class(visited, tiles) for visited, tiles, *_ in laps]
+    summary = {}
+    for name in ("lap", "near", "off"):
+        picked = [i for i, c in enumerate(classes) if c == name]
+        if picked:
+            part, rows = scores[picked], np.asarray([laps[i] for i in picked], dtype=float)
+            summary[name] = {"episodes": len(picked), "mean": float(part.mean()),
+                             "std": float(part.std()), "min": float(part.min()),
+                             "max": float(part.max()),
+                             "tiles": float(np.mean(rows[:, 0] / rows[:, 1])),
+                             "frames": float(rows[:, 2].mean()),
+                             "skipped": float(rows[:, 3].mean()), "out": int(rows[:, 4].sum())}
+    return summary
+
+
+def laps(argv):
     import cli
     import evaluation
+    from errors import UserError
     from car_racing.__main__ import REPORTS
+    from car_racing.car_dqn import action_table
     from car_racing.results import parse_args
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -87,37 +114,30 @@ def main(argv=None):
     parser.add_argument("--seed", type=int)
     parser.add_argument("--trace", type=int, nargs="+", default=[], metavar="K")
     mine = parser.parse_args(argv)
+    if not all(1 <= k <= mine.episodes for k in mine.trace):
+        raise UserError(f"--trace {mine.trace}: episodes are numbered 1 to --episodes "
+                            f"({mine.episodes})")
     args = parse_args(["--load", mine.load, "--episodes", str(mine.episodes)]
                       + (["--seed", str(mine.seed)] if mine.seed is not None else []))
     report, config, meta = cli.resolve_config(args, REPORTS, "car_racing")
     env, pipeline = report.make_env(config, for_eval=True)
-    env = LapRecord(env, mine.trace)
+    env = LapRecord(env, mine.trace, action_table(config.car_actions))
     agent = cli.prepared_agent(args, report, config, meta, env, pipeline, training=False)
     result = evaluation.evaluate(agent, env, pipeline, mine.episodes, seed=config.seed + 1)
     env.close()
     scores = np.asarray(result["scores"])
-    classes = [lap_class(visited, tiles) for visited, tiles, *_ in env.laps]
+    summary = class_summary(scores, env.laps)
     print(f"{len(scores)} test episodes of {mine.load}: {scores.mean():.1f} ± {scores.std():.1f}")
-    summary = {}
-    for name in ("lap", "near", "off"):
-        picked = [i for i, c in enumerate(classes) if c == name]
-        if not picked:
-            print(f"  {name:5s}   0")
-            continue
-        part = scores[picked]
-        share = np.mean([env.laps[i][0] / env.laps[i][1] for i in picked])
-        frames = np.mean([env.laps[i][2] for i in picked])
-        skipped = np.mean([env.laps[i][3] for i in picked])
-        print(f"  {name:5s} {len(picked):3d}  score {part.mean():6.1f} ± {part.std():5.1f} "
-              f"(min {part.min():.1f}, max {part.max():.1f})  tiles {share:.1%}  "
-              f"frames {frames:.0f}  skipped {skipped:.1f}")
-        summary[name] = {"episodes": len(picked), "mean": float(part.mean()),
-                         "tiles": float(share), "frames": float(frames),
-                         "skipped": float(skipped)}
+    for name, row in summary.items():
+        print(f"  {name:5s} {row['episodes']:3d}  score {row['mean']:6.1f} ± {row['std']:5.1f} "
+              f"(min {row['min']:.2f}, max {row['max']:.1f})  tiles {row['tiles']:.1%}  "
+              f"frames {row['frames']:.0f}  skipped {row['skipped']:.1f}  out {row['out']}")
     print(json.dumps({"mean": float(scores.mean()), "std": float(scores.std()),
-                      "episodes": len(scores), "classes": summary,
+                      "episodes": len(scores), "scores": scores.tolist(), "classes": summary,
                       "laps": [list(lap) for lap in env.laps]}))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    import cli
+    sys.exit(cli.guarded(lambda: laps(sys.argv[1:])))

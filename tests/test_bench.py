@@ -101,28 +101,40 @@ def test_the_replay_bench_times_both_memories_on_the_presets_cycle():
 
 def test_the_lap_record_reads_tiles_and_frames_where_the_episode_ends(capsys):
     import car_racing_laps
-    from car_racing.car_dqn import make_car_env
+    from car_racing.car_dqn import SELECTED_ACTIONS, make_car_env
     from car_racing.settings import PRESET
     env, _ = make_car_env(PRESET, for_eval=True)
-    env = car_racing_laps.LapRecord(env, trace=[1])
+    env = car_racing_laps.LapRecord(env, trace=[1], table=SELECTED_ACTIONS)
     env.reset(seed=0)
     done = False
     while not done:  # full gas straight on: off the road at the first bend, to the cap
         _, _, terminated, truncated, _ = env.step(1)
         done = terminated or truncated
     car = env.unwrapped
-    assert env.laps == [(car.tile_visited_count, len(car.track), 1000, 0)]
+    env.close()
+    assert env.laps == [(car.tile_visited_count, len(car.track), 1000, 0, False)]
     assert 2 < car.tile_visited_count < 0.9 * len(car.track)
     assert car_racing_laps.lap_class(car.tile_visited_count, len(car.track)) == "off"
     lines = capsys.readouterr().out.splitlines()
-    assert len(lines) == 334 // 40 and lines[0].startswith("episode 1 step 40: action 1, ")
+    agent_steps = -(-1000 // PRESET.action_repeat)
+    assert len(lines) == agent_steps // 40
+    assert lines[0].startswith("episode 1 step 40: action (0.0, 1.0, 0.0), ")
     assert all(f"of {len(car.track)}, skipped 0," in line for line in lines)
-    env.close()
 
 
 def test_lap_classes_and_skipped_tiles():
+    import numpy as np
+
     import car_racing_laps
     assert car_racing_laps.skipped_tiles([0, 1, 2, 5, 6]) == 2
     assert car_racing_laps.skipped_tiles([0, 1, 2]) == 0
     assert [car_racing_laps.lap_class(v, 300) for v in (300, 299, 270, 269)] == [
         "lap", "near", "near", "off"]
+    laps = [(300, 300, 800, 0, False), (290, 300, 1000, 10, False), (295, 300, 700, 5, True),
+            (10, 300, 1000, 0, False)]
+    summary = car_racing_laps.class_summary(np.array([920.0, 866.7, 783.3, -66.7]), laps)
+    assert summary["lap"]["episodes"] == 1 and summary["lap"]["frames"] == 800
+    assert summary["near"] == pytest.approx({
+        "episodes": 2, "mean": 825.0, "std": 41.7, "min": 783.3, "max": 866.7,
+        "tiles": (290 / 300 + 295 / 300) / 2, "frames": 850, "skipped": 7.5, "out": 1})
+    assert summary["off"]["out"] == 0 and summary["off"]["tiles"] == pytest.approx(10 / 300)

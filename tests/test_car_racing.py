@@ -286,3 +286,21 @@ def test_the_fast_preset_trains_resumes_and_keeps_its_best_by_evaluation(tmp_pat
     resumed = run_car("--load", run_dir / "checkpoint.h5", "--steps", "40", "--json")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 340
+
+
+def test_the_lap_bench_plays_the_tests_own_episodes(car_run, tmp_path):
+    checkpoint = car_run[0] / "checkpoint.h5"
+    test = run_car("results", "--load", checkpoint, "--episodes", "2", "--out", tmp_path,
+                   "--json")
+    laps = subprocess.run([sys.executable, "bench/car_racing_laps.py", "--load", checkpoint,
+                           "--episodes", "2"], capture_output=True, text=True, cwd=ROOT,
+                          timeout=240)
+    assert test.returncode == 0 and laps.returncode == 0, laps.stderr[-3000:]
+    summary = json.loads(laps.stdout.strip().splitlines()[-1])
+    assert summary["scores"] == json.loads(test.stdout.strip().splitlines()[-1])["scores"]
+    assert sum(row["episodes"] for row in summary["classes"].values()) == 2
+    wrong = subprocess.run([sys.executable, "bench/car_racing_laps.py", "--load", checkpoint,
+                            "--episodes", "2", "--trace", "3"], capture_output=True,
+                           text=True, cwd=ROOT, timeout=240)
+    assert wrong.returncode == 2 and wrong.stderr.startswith("error: --trace [3]")
+    assert "Traceback" not in wrong.stderr

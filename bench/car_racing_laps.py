@@ -100,7 +100,7 @@ def class_summary(scores, laps):
     return summary
 
 
-def laps(argv):
+def main(argv):
     import cli
     import evaluation
     from errors import UserError
@@ -116,7 +116,7 @@ def laps(argv):
     mine = parser.parse_args(argv)
     if not all(1 <= k <= mine.episodes for k in mine.trace):
         raise UserError(f"--trace {mine.trace}: episodes are numbered 1 to --episodes "
-                            f"({mine.episodes})")
+                        f"({mine.episodes})")
     args = parse_args(["--load", mine.load, "--episodes", str(mine.episodes)]
                       + (["--seed", str(mine.seed)] if mine.seed is not None else []))
     report, config, meta = cli.resolve_config(args, REPORTS, "car_racing")
@@ -140,4 +140,4 @@ def laps(argv):
 
 if __name__ == "__main__":
     import cli
-    sys.exit(cli.guarded(lambda: laps(sys.argv[1:])))
+    sys.exit(cli.guarded(lambda: main(sys.argv[1:])))

@@ -111,7 +111,7 @@ def main(argv):
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--load", required=True)
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int)
+    parser.add_argument("--seed", type=int, help="as results --seed: the tracks are seeded S + 1")
     parser.add_argument("--trace", type=int, nargs="+", default=[], metavar="K")
     mine = parser.parse_args(argv)
     if not all(1 <= k <= mine.episodes for k in mine.trace):

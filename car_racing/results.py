@@ -26,7 +26,8 @@ def parse_args(argv):
     parser.add_argument("--episodes", type=int, default=100, help="test episodes (default 100)")
     parser.add_argument("--last", type=int, default=0,
                         help="report the mean ± std of the last N episodes (default: all)")
-    parser.add_argument("--seed", type=int, help="seed of the test tracks (default: the run's + 1)")
+    parser.add_argument("--seed", type=int,
+                        help="a run seed S: the test's tracks are seeded S + 1 (default: the run's)")
     parser.add_argument("--out", help="folder for the figures and scores (default: the checkpoint's)")
     parser.add_argument("--json", action="store_true", help="last stdout line: a JSON summary")
     parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",

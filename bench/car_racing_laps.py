@@ -51,14 +51,14 @@ class LapRecord(gym.Wrapper):
             self.print_step(car, action)
         if terminated or truncated:
             frames = round(car.t * 50) - 1  # 1/50 s a frame; reset's step(None) is one
-            skipped = skipped_tiles([tile.idx for tile in car.road if tile.road_visited])
+            skipped = skipped_tiles(visited_tiles(car))
             out = (terminated and car.tile_visited_count < len(car.track)
                    and not info.get("early_stop"))
             self.laps.append((car.tile_visited_count, len(car.track), frames, skipped, out))
         return observation, reward, terminated, truncated, info
 
     def print_step(self, car, action):
-        visited = [tile.idx for tile in car.road if tile.road_visited]
+        visited = visited_tiles(car)
         skipped = skipped_tiles(visited)
         if skipped != self.skipped or self.steps % 40 == 0:
             speed = np.linalg.norm(car.car.hull.linearVelocity)
@@ -68,6 +68,10 @@ class LapRecord(gym.Wrapper):
                   f"tile {max(visited)} of {len(car.track)}, skipped {skipped}, speed "
                   f"{speed:.0f}, wheels on road {on_road}", flush=True)
         self.skipped = skipped
+
+
+def visited_tiles(car):
+    return [tile.idx for tile in car.road if tile.road_visited]
 
 
 def skipped_tiles(visited):

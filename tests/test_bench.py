@@ -122,6 +122,24 @@ def test_the_lap_record_reads_tiles_and_frames_where_the_episode_ends(capsys):
     assert all(f"of {len(car.track)}, skipped 0," in line for line in lines)
 
 
+def test_an_early_stop_in_the_test_is_not_a_playfield_exit():
+    import car_racing_laps
+    from car_racing.car_dqn import make_car_env
+    from car_racing.settings import PRESET
+    config = PRESET.replace(early_stop_in_eval=True)
+    env, _ = make_car_env(config, for_eval=True)
+    env = car_racing_laps.LapRecord(env)
+    env.reset(seed=0)
+    done = False
+    while not done:  # standing still: -0.1 a frame, stopped after the grace and 8 more steps
+        _, _, terminated, truncated, info = env.step(3)
+        done = terminated or truncated
+    env.close()
+    steps = config.early_stop_grace + config.max_negative_rewards
+    assert terminated and info["early_stop"]
+    assert env.laps == [(2, len(env.unwrapped.track), steps * config.action_repeat, 0, False)]
+
+
 def test_lap_classes_and_skipped_tiles():
     import numpy as np
 

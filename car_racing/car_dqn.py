@@ -4,6 +4,8 @@ The discrete action tables of appendix B fed to the continuous env, the early st
 consecutive negative rewards, the env (processimage, 3 stacked frames), exploration biased
 to the gas and the reward increment. Env workers import this module: it stays light.
 """
+from functools import partial
+
 import gymnasium as gym
 import numpy as np
 
@@ -126,4 +128,5 @@ def make_car_env(config, render_mode=None, for_eval=False):
         env = EarlyStop(env, config.max_negative_rewards, config.early_stop_grace,
                         config.early_stop_terminal)
     size = env.observation_space.shape[:2]
-    return env, FramePipeline(processimage, config.frame_stack, size, np.uint8)
+    return env, FramePipeline(partial(processimage, mask=config.mask), config.frame_stack, size,
+                              np.uint8)

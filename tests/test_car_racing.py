@@ -11,7 +11,7 @@ import sys
 from car_racing import REPORT
 from car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, gas_weights,
                                 learn_reward, make_car_env)
-from car_racing.processimage import BAR_ROWS, grass_mask, processimage
+from car_racing.processimage import BAR_ROWS, SCORE_BOX, grass_mask, processimage
 from car_racing.settings import PRESET as CAR
 from tests.conftest import ROOT, training_parts
 
@@ -44,6 +44,20 @@ def test_processimage_on_a_real_frame(driving_frame):
     assert grey[:84].max() > 0
     road = (driving_frame == [102, 102, 102]).all(axis=-1)  # road tiles of the default colours
     assert road.any() and abs(int(np.median(grey[road])) - 102) <= 2
+
+
+def test_the_score_mask_keeps_the_indicators(driving_frame):
+    whole, score = processimage(driving_frame), processimage(driving_frame, mask="score")
+    assert (score[SCORE_BOX] == 0).all() and driving_frame[SCORE_BOX].max() > 100  # digits gone
+    indicators = score[BAR_ROWS, 11:]
+    bar = driving_frame[BAR_ROWS, 11:]
+    speed, steering = bar[:, 1:4].max(axis=-1), bar[..., 1] > 200
+    assert speed.max() > 200 and steering.any()  # the car is moving and steering
+    assert ((indicators > 0) == (bar.max(axis=-1) > 2)).all()  # (the green steering turns white)
+    assert (score[:84] == whole[:84]).all()
+    for mask, kept in (("bar", False), ("score", True)):  # the setting reaches the env's frames
+        _, pipeline = make_car_env(CAR.replace(mask=mask))
+        assert (pipeline.reset(driving_frame)[-1][BAR_ROWS].max() > 0) == kept
 
 
 def test_action_tables_are_appendix_b():

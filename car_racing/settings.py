@@ -25,7 +25,7 @@ class CarConfig(Config):
     early_stop_in_eval: bool = setting(False, "evaluations play whole episodes unless this is set")
     reward_increment: float = setting(0.2, "learn reward + increment * steps into the episode", minimum=0)
     reward_increment_on: str = setting("positive", "steps that earned a reward (positive) | all", choices=("positive", "all"))
-    mask: str = setting("bar", "black in each frame: the whole indicator bar, or only the score digits (indicators kept)", choices=("bar", "score"), fixed=True)
+    mask: str = setting("bar", "bar: the whole indicator bar black | score: only the score digits (the report's black square), the indicators kept", choices=("bar", "score"), fixed=True)
     best_by: str = setting("avg100", "avg100: best.h5 by the 100-episode training average; eval: [mean]_best.h5", choices=("avg100", "eval"))
 
     def _check_together(self):

@@ -11,7 +11,7 @@ import sys
 from car_racing import REPORT
 from car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, gas_weights,
                                 learn_reward, make_car_env)
-from car_racing.processimage import BAR_ROWS, SCORE_BOX, grass_mask, processimage
+from car_racing.processimage import BAR_ROWS, LUMA, grass_mask, processimage
 from car_racing.settings import PRESET as CAR
 from tests.conftest import ROOT, training_parts
 
@@ -47,16 +47,18 @@ def test_processimage_on_a_real_frame(driving_frame):
 
 
 def test_the_score_mask_keeps_the_indicators(driving_frame):
-    whole, score = processimage(driving_frame), processimage(driving_frame, mask="score")
-    assert (score[SCORE_BOX] == 0).all() and driving_frame[SCORE_BOX].max() > 100  # digits gone
-    indicators = score[BAR_ROWS, 11:]
-    bar = driving_frame[BAR_ROWS, 11:]
-    speed, steering = bar[:, 1:4].max(axis=-1), bar[..., 1] > 200
-    assert speed.max() > 200 and steering.any()  # the car is moving and steering
-    assert ((indicators > 0) == (bar.max(axis=-1) > 2)).all()  # (the green steering turns white)
-    assert (score[:84] == whole[:84]).all()
+    score = processimage(driving_frame, mask="score")
+    digits = (slice(84, 96), slice(0, 11))  # measured on CarRacing-v3's frames
+    assert driving_frame[digits].max() > 100 and (score[digits] == 0).all()  # digits gone
+    assert driving_frame[84:96, 11].max() == 0  # the gap between the digits and the speed
+    assert driving_frame[84:96, 12:].max() > 200  # the indicators are drawn (the car moves)
+    expected = (driving_frame.astype(np.float32) @ LUMA).astype(np.uint8)
+    expected[grass_mask(driving_frame)] = 255
+    expected[digits] = 0
+    assert (score == expected).all()  # everything else, the indicators too, as without a mask
     for mask, kept in (("bar", False), ("score", True)):  # the setting reaches the env's frames
-        _, pipeline = make_car_env(CAR.replace(mask=mask))
+        env, pipeline = make_car_env(CAR.replace(mask=mask))
+        env.close()
         assert (pipeline.reset(driving_frame)[-1][BAR_ROWS].max() > 0) == kept
 
 
@@ -211,7 +213,7 @@ def test_results_and_resume(car_run, tmp_path):
 
 def test_the_car_settings_that_shape_its_network_are_fixed_on_load(car_run):
     run_dir, _ = car_run
-    for setting in ("dropout=0.5", "car_actions=12"):
+    for setting in ("dropout=0.5", "car_actions=12", "mask=score"):
         result = run_car("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set", setting)
         assert result.returncode == 2 and "network computes" in result.stderr, result.stderr
     # main.py finds the car report by the name its checkpoint gives (its lazy table)

@@ -70,7 +70,7 @@ def test_the_settings_a_checkpoint_fixes_are_marked_on_their_fields():
             "frame_stack", "frame_size", "crop_top", "crop_bottom", "frame_pool",
             "conv_padding"}
     assert set(Config.fixed_on_load()) == core
-    assert set(CarConfig.fixed_on_load()) == core | {"dropout", "car_actions"}
+    assert set(CarConfig.fixed_on_load()) == core | {"dropout", "car_actions", "mask"}
 
 
 def test_the_thesis_constructors_read_their_defaults_from_the_config(tiny_config):

@@ -25,6 +25,7 @@ class CarConfig(Config):
     early_stop_in_eval: bool = setting(False, "evaluations play whole episodes unless this is set")
     reward_increment: float = setting(0.2, "learn reward + increment * steps into the episode", minimum=0)
     reward_increment_on: str = setting("positive", "steps that earned a reward (positive) | all", choices=("positive", "all"))
+    # "bar" is what a checkpoint saved before this setting existed was fed; the presets say "score"
     mask: str = setting("bar", "bar: the whole indicator bar black | score: only the score digits (the report's black square), the indicators kept", choices=("bar", "score"), fixed=True)
     best_by: str = setting("avg100", "avg100: best.h5 by the 100-episode training average; eval: [mean]_best.h5", choices=("avg100", "eval"))
 
@@ -50,7 +51,7 @@ PRESET = CarConfig(
     learn_start=1_000, memory_size=150_000, target_update_every=1_000, batch_size=64,
     discount_factor=0.95, train_every=1, frame_stack=3, frame_size=CAR_FRAME, clip_rewards=False,
     watchdog_steps=0, action_repeat=3, num_envs=2, eval_every=25_000, eval_episodes=5,
-    eval_frames=None, plot_every=50, checkpoint_every=25_000, max_episodes=100_000,
+    eval_frames=None, plot_every=50, checkpoint_every=25_000, max_episodes=100_000, mask="score",
 )
 # Issue 15's tuned preset: the report's env, network, exploration and rewards, with Double and
 # Dueling DQN, 3-step returns, a gradient step every 2 agent steps (so 400k steps fit a sitting

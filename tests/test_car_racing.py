@@ -12,7 +12,7 @@ from car_racing import REPORT
 from car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, gas_weights,
                                 learn_reward, make_car_env)
 from car_racing.processimage import BAR_ROWS, LUMA, grass_mask, processimage
-from car_racing.settings import PRESET as CAR
+from car_racing.settings import FAST, PRESET as CAR, CarConfig
 from tests.conftest import ROOT, training_parts
 
 
@@ -56,10 +56,17 @@ def test_the_score_mask_keeps_the_indicators(driving_frame):
     expected[grass_mask(driving_frame)] = 255
     expected[digits] = 0
     assert (score == expected).all()  # everything else, the indicators too, as without a mask
-    for mask, kept in (("bar", False), ("score", True)):  # the setting reaches the env's frames
-        env, pipeline = make_car_env(CAR.replace(mask=mask))
+    # the setting reaches the env's frames, and the presets keep the indicators
+    for config, kept in ((CAR.replace(mask="bar"), False), (CAR, True), (FAST, True)):
+        env, pipeline = make_car_env(config)
         env.close()
         assert (pipeline.reset(driving_frame)[-1][BAR_ROWS].max() > 0) == kept
+
+
+def test_a_checkpoint_from_before_the_mask_setting_loads_with_the_bar_black():
+    saved = json.loads(CAR.to_json())
+    del saved["mask"]  # what runs saved before the setting existed, fed with the whole bar black
+    assert CarConfig.from_json(json.dumps(saved)).mask == "bar"
 
 
 def test_action_tables_are_appendix_b():
@@ -213,7 +220,7 @@ def test_results_and_resume(car_run, tmp_path):
 
 def test_the_car_settings_that_shape_its_network_are_fixed_on_load(car_run):
     run_dir, _ = car_run
-    for setting in ("dropout=0.5", "car_actions=12", "mask=score"):
+    for setting in ("dropout=0.5", "car_actions=12", "mask=bar"):
         result = run_car("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set", setting)
         assert result.returncode == 2 and "network computes" in result.stderr, result.stderr
     # main.py finds the car report by the name its checkpoint gives (its lazy table)

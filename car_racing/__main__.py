@@ -36,6 +36,9 @@ def plot(argv):
     args = parser.parse_args(argv)
     if args.by == "steps" and len(args.runs) < 2:
         raise UserError("--by steps is the comparison's axis: give two or more run folders")
+    if args.out and len(args.runs) < 2:
+        raise UserError("--out names the comparison figure: give two or more run folders "
+                        "(one run's figure is RUN/car_training.png)")
     for run in args.runs:
         if not (Path(run) / "log.csv").exists():
             raise UserError(f"{run}: no log.csv there; give a run folder made by training")

@@ -236,6 +236,7 @@ def test_the_car_settings_that_shape_its_network_are_fixed_on_load(car_run):
     (["results", "--load", "nothing.h5"], "no such checkpoint"),
     (["results", "--episodes", "0", "--load", "x.h5"], "at least 1"),
     (["plot", "/nonexistent"], "no log.csv"),
+    (["plot", "/nonexistent", "--out", "x.png"], "give two or more run folders"),
 ])
 def test_car_user_errors(args, fragment):
     result = run_car(*args)

@@ -12,7 +12,7 @@ from car_racing import REPORT
 from car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, gas_weights,
                                 learn_reward, make_car_env)
 from car_racing.processimage import BAR_ROWS, LUMA, grass_mask, processimage
-from car_racing.settings import FAST, PRESET as CAR, CarConfig
+from car_racing.settings import FAST, PRESET as CAR
 from tests.conftest import ROOT, training_parts
 
 
@@ -63,10 +63,6 @@ def test_the_score_mask_keeps_the_indicators(driving_frame):
         assert (pipeline.reset(driving_frame)[-1][BAR_ROWS].max() > 0) == kept
 
 
-def test_a_checkpoint_from_before_the_mask_setting_loads_with_the_bar_black():
-    saved = json.loads(CAR.to_json())
-    del saved["mask"]  # what runs saved before the setting existed, fed with the whole bar black
-    assert CarConfig.from_json(json.dumps(saved)).mask == "bar"
 
 
 def test_action_tables_are_appendix_b():
@@ -216,6 +212,21 @@ def test_results_and_resume(car_run, tmp_path):
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "replay memory restored" in resumed.stdout
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 340
+
+
+def test_a_checkpoint_from_before_the_mask_setting_loads_with_the_bar_black(car_run, tmp_path):
+    import shutil
+    import h5py
+    import checkpoint
+    path = shutil.copy(car_run[0] / "checkpoint.h5", tmp_path / "old.h5")
+    with h5py.File(path, "a") as handle:  # as runs saved it before the setting existed
+        group = handle[checkpoint.GROUP]
+        settings = json.loads(group.attrs["settings"])
+        assert settings.pop("mask") == "score"  # the preset's
+        group.attrs["settings"] = json.dumps(settings)
+        group.attrs["crc32"] = checkpoint._checksum(handle)
+    _, loaded = checkpoint.inspect(path, {REPORT.name: REPORT})
+    assert loaded.mask == "bar" and loaded.memory_size == 2000  # the rest as the run saved it
 
 
 def test_the_car_settings_that_shape_its_network_are_fixed_on_load(car_run):

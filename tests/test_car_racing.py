@@ -63,8 +63,6 @@ def test_the_score_mask_keeps_the_indicators(driving_frame):
         assert (pipeline.reset(driving_frame)[-1][BAR_ROWS].max() > 0) == kept
 
 
-
-
 def test_action_tables_are_appendix_b():
     assert ALL_ACTIONS.tolist() == [
         [-1, 1, 0.5], [-1, 1, 0], [-1, 0, 0.5], [-1, 0, 0], [0, 1, 0.5], [0, 1, 0],

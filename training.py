@@ -103,8 +103,9 @@ class Loop:
                                                             lanes.step_wait())):
                 next_state, _ = game.pipeline.step(step.last_observation)
                 terminal = game.record(step, config.life_loss_terminal)
-                agent.store_transition(game.state, action,
-                                       self.learn_reward(config, step.reward, game.steps),
+                reward = (self.learn_reward(config, step.reward, game.steps)
+                          - step.info.get("learn_penalty", 0.0))  # an env's learning-only cost
+                agent.store_transition(game.state, action, reward,
                                        next_state, terminal, step.truncated,
                                        episode_end=step.ended, lane=lane)
                 game.state = next_state

@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from car_racing.car_dqn import skipped_tiles, visited_tiles  # noqa: E402
 NEAR = 0.9
 
 
@@ -68,16 +69,6 @@ class LapRecord(gym.Wrapper):
                   f"tile {max(visited)} of {len(car.track)}, skipped {skipped}, speed "
                   f"{speed:.0f}, wheels on road {on_road}", flush=True)
         self.skipped = skipped
-
-
-def visited_tiles(car):
-    return [tile.idx for tile in car.road if tile.road_visited]
-
-
-def skipped_tiles(visited):
-    """Unvisited tiles behind the furthest visited one (tiles are numbered from the start
-    along the way the car faces)."""
-    return max(visited, default=-1) + 1 - len(visited)
 
 
 def lap_class(visited, tiles):

@@ -86,6 +86,42 @@ def _no_render(mode):
     return None
 
 
+def visited_tiles(car):
+    return [tile.idx for tile in car.road if tile.road_visited]
+
+
+def skipped_tiles(visited, margin=0):
+    """Unvisited tiles at least `margin` behind the furthest visited one (tiles are numbered
+    from the start along the way the car faces)."""
+    last = max(visited, default=-1) - margin
+    return max(last + 1 - sum(1 for tile in visited if tile <= last), 0)
+
+
+class SkipPenalty(gym.Wrapper):
+    """Marks `info["learn_penalty"] = penalty` on an agent step that leaves tiles unvisited
+    `margin` tiles behind the furthest visited one (a cut corner; the margin lets a wheel
+    touch the next tiles out of order): at the test such a lap never completes and drives on
+    to the frame cap, a cost far beyond the discount's horizon. The reward itself, so the
+    score, is the env's; only the stored reward pays the penalty."""
+
+    def __init__(self, env, penalty, margin=3):
+        super().__init__(env)
+        self.penalty, self.margin, self.skipped = penalty, margin, 0
+
+    def reset(self, **kwargs):
+        result = self.env.reset(**kwargs)
+        self.skipped = skipped_tiles(visited_tiles(self.env.unwrapped), self.margin)
+        return result
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        skipped = skipped_tiles(visited_tiles(self.env.unwrapped), self.margin)
+        if skipped > self.skipped:
+            info = {**info, "learn_penalty": self.penalty}
+        self.skipped = skipped
+        return observation, reward, terminated, truncated, info
+
+
 class EarlyStop(gym.Wrapper):
     """Ends an episode after `limit` consecutive negative rewards (the car has left the road),
     ignoring the first `grace` steps. Marks `info["early_stop"]`; the end is a termination
@@ -118,7 +154,8 @@ class EarlyStop(gym.Wrapper):
 
 def make_car_env(config, render_mode=None, for_eval=False):
     """CarRacing (continuous) behind the report's action table, with the action repeat and,
-    in training (or when early_stop_in_eval), the early stop; and its frame pipeline."""
+    in training (or when early_stop_in_eval), the early stop; in training, the skip penalty;
+    and its frame pipeline."""
     env = gym.make(config.env_id, render_mode=render_mode, continuous=True,
                    disable_env_checker=True)  # it would warn about the skipped frames
     env = DiscreteActions(env, action_table(config.car_actions))
@@ -127,6 +164,8 @@ def make_car_env(config, render_mode=None, for_eval=False):
     if config.max_negative_rewards and (config.early_stop_in_eval or not for_eval):
         env = EarlyStop(env, config.max_negative_rewards, config.early_stop_grace,
                         config.early_stop_terminal)
+    if config.skip_penalty and not for_eval:
+        env = SkipPenalty(env, config.skip_penalty)
     size = env.observation_space.shape[:2]
     return env, FramePipeline(partial(processimage, mask=config.mask), config.frame_stack, size,
                               np.uint8)

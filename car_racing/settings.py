@@ -25,6 +25,7 @@ class CarConfig(Config):
     early_stop_in_eval: bool = setting(False, "evaluations play whole episodes unless this is set")
     reward_increment: float = setting(0.2, "learn reward + increment * steps into the episode", minimum=0)
     reward_increment_on: str = setting("positive", "steps that earned a reward (positive) | all", choices=("positive", "all"))
+    skip_penalty: float = setting(0.0, "learning only: the stored reward loses this on a step that skips tiles (a cut corner); the score and the test keep the env's", minimum=0)
     # "bar" is what a checkpoint saved before this setting existed was fed; the presets say "score"
     mask: str = setting("bar", "bar: the whole indicator bar black | score: only the score digits (the report's black square), the indicators kept", choices=("bar", "score"), fixed=True)
     best_by: str = setting("avg100", "avg100: best.h5 by the 100-episode training average; eval: [mean]_best.h5", choices=("avg100", "eval"))

@@ -9,8 +9,8 @@ import subprocess
 import sys
 
 from car_racing import REPORT
-from car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, gas_weights,
-                                learn_reward, make_car_env)
+from car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, SkipPenalty,
+                                gas_weights, learn_reward, make_car_env, visited_tiles)
 from car_racing.processimage import BAR_ROWS, LUMA, grass_mask, processimage
 from car_racing.settings import FAST, PRESET as CAR
 from tests.conftest import ROOT, training_parts
@@ -136,6 +136,29 @@ def test_reward_increment_rule():
     assert learn_reward(CAR.replace(reward_increment=0.0), 3.2, 10) == pytest.approx(3.2)
 
 
+def test_the_skip_penalty_marks_a_cut_corner_in_training_only():
+    env, _ = make_car_env(CAR.replace(skip_penalty=50.0))
+    env.reset(seed=0)
+    car = env.unwrapped
+    for _ in range(30):  # gas down the first straight: every tile in order
+        _, _, _, _, info = env.step(1)
+        assert "learn_penalty" not in info
+    furthest = max(visited_tiles(car))
+    car.road[furthest + 2].road_visited = True  # a wheel on the next tiles out of order: no cost
+    _, reward, *_, info = env.step(3)
+    assert "learn_penalty" not in info
+    car.road[furthest + 6].road_visited = True  # 3 tiles left behind: a cut corner
+    _, reward, *_, info = env.step(3)
+    assert info["learn_penalty"] == 50.0 and reward == pytest.approx(-0.3)  # the env's reward
+    _, _, *_, info = env.step(3)
+    assert "learn_penalty" not in info  # once per step that leaves tiles behind
+    env.close()
+    for config, for_eval in ((CAR, False), (CAR.replace(skip_penalty=50.0), True)):
+        other, _ = make_car_env(config, for_eval=for_eval)  # off by default; tests never pay it
+        assert not isinstance(other, SkipPenalty)
+        other.close()
+
+
 @pytest.fixture(scope="module")
 def car_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("car")
@@ -159,18 +182,24 @@ def test_cli_smoke_run_writes_everything(car_run):
 
 def test_the_replay_holds_the_increment_and_the_log_the_raw_score(tmp_path):
     """Through the real loop (one env): every stored reward is the env's, plus 0.2 x the step
-    in the episode where the env paid a tile; each logged score is the env's own sum."""
+    in the episode where the env paid a tile, less the skip penalty where a corner was cut
+    (two are, by hand); each logged score is the env's own sum."""
     import training
     config = CAR.replace(num_envs=1, seed=0, memory_size=2000, learn_start=2000, eval_every=0,
-                         plot_every=0, tensorboard=False, checkpoint_every=10 ** 9)
+                         plot_every=0, tensorboard=False, checkpoint_every=10 ** 9,
+                         skip_penalty=50.0)
     agent, lanes, run = training_parts(config, tmp_path, REPORT)
-    raw, ends = [], []
+    raw, ends, penalties = [], [], []
     stepped = lanes.step_wait
 
     def recorded():  # the env's own rewards, as the loop receives them
+        if len(raw) in (40, 90):
+            car = lanes.env.unwrapped
+            car.road[max(visited_tiles(car)) + 10].road_visited = True
         steps = stepped()
         raw.append(steps[0].reward)
         ends.append(steps[0].ended)
+        penalties.append(steps[0].info.get("learn_penalty", 0.0))
         return steps
     lanes.step_wait = recorded
     try:
@@ -178,14 +207,15 @@ def test_the_replay_holds_the_increment_and_the_log_the_raw_score(tmp_path):
     finally:
         lanes.close()
     expected, episode = [], 0
-    for reward, ended in zip(raw, ends):
+    for reward, ended, penalty in zip(raw, ends, penalties):
         episode += 1
-        expected.append(reward + 0.2 * episode if reward > 0 else reward)
+        expected.append((reward + 0.2 * episode if reward > 0 else reward) - penalty)
         if ended:
             episode = 0
     memory = agent.memory
     stored = memory.rewards[:memory.count][memory.valid[:memory.count]]
     assert len(stored) == len(raw) and (np.asarray(raw) > 0).any()
+    assert sum(penalties) >= 50.0  # the cut corners were paid for
     assert stored == pytest.approx(np.asarray(expected, np.float32), abs=1e-4)
     scores = [float(r["score"]) for r in csv.DictReader(open(tmp_path / "log.csv"))]
     boundaries = np.flatnonzero(ends) + 1

@@ -110,8 +110,23 @@ def q_head(x, total_action, config):
     return layers.Add(name="q_values")([value, centred])
 
 
+def split_at_first_conv(model):
+    """(prefix, body) of `model` cut at the input of its first convolution, when the layers
+    before it hold no weights (the move to channels-last, the scaling); else None. The body
+    shares the model's layers, so its weights and losses are the model's."""
+    convs = [layer for layer in model.layers if isinstance(layer, layers.Conv2D)]
+    if not convs:
+        return None
+    cut = convs[0].input
+    before = model.layers[:model.layers.index(convs[0])]
+    if any(layer.weights for layer in before):
+        return None
+    return keras.Model(model.input, cut), keras.Model(cut, model.output)
+
+
 class DeepQNetwork:
     fuse_update = True  # the optimizer's update as one XLA kernel (bench_learner turns it off)
+    xla_prefix = True  # the layers before the first conv as one XLA kernel (the same)
 
     def __init__(self, total_action, learning_rate=None, input_dimension=None, batch_size=None,
                  discount_factor=None, load_path=None, config=None, input_dtype="uint8",
@@ -180,6 +195,12 @@ class DeepQNetwork:
                                   jit_compile=self.config.jit_compile)
         self._forward = tf.function(lambda s: self.model(s, training=False),
                                     input_signature=[tf.TensorSpec(state[1:], self.input_dtype)])
+        # TensorFlow's transpose of a batch of stacked frames to channels-last is slow on CPU
+        # (10.8 ms of a 60 ms car CNN step per call, 3 calls a step; 3.0 ms in XLA), and XLA's
+        # convolutions slower still: so the learner runs the weightless layers before the
+        # first conv as one XLA kernel and the rest as they are (bench_learner.py).
+        self._online = self._learner_path(self.model)
+        self._target = self._learner_path(self.target_model)
         self._sync = tf.function(self._assign_target)
         # The optimizer's update is a dozen elementwise passes over every weight; XLA fuses
         # them into one (1.5 ms of a 20 ms float32 CNN step here, 3.7 of 18 in bfloat16:
@@ -193,6 +214,15 @@ class DeepQNetwork:
                                       augmentation.shift(s2, moves[:, 2:]))
         self._shift = tf.function(shift, jit_compile=True) if fuse else shift
 
+    def _learner_path(self, model):
+        split = split_at_first_conv(model) if self.xla_prefix and not self.config.jit_compile \
+            else None
+        if split is None:
+            return model
+        prefix, body = split
+        compiled = tf.function(lambda s: prefix(s, training=False), jit_compile=True)
+        return lambda s, training: body(compiled(s), training=training)
+
     def trace(self):
         """Trace the compiled training burst and forward pass now, not inside their first call
         (so a run's timers and its first steps measure the loop, not TensorFlow's tracing)."""
@@ -205,9 +235,9 @@ class DeepQNetwork:
         Littman 2017). target_network=False takes them from the online net (DeepMellow), and
         so does a target synced every training step, which holds the same weights."""
         separate = self.config.target_network and not self.target_is_online
-        online = self.model(next_states, training=False) if (
+        online = self._online(next_states, training=False) if (
             self.config.double_dqn or not separate) else None
-        next_q = self.target_model(next_states, training=False) if separate else online
+        next_q = self._target(next_states, training=False) if separate else online
         if self.config.operator == "mellowmax":
             omega = self.config.mellowmax_omega
             count = tf.math.log(tf.cast(tf.shape(next_q)[1], next_q.dtype))
@@ -236,7 +266,7 @@ class DeepQNetwork:
         loss, errors = tf.constant(0.0), tf.zeros_like(y)
         for _ in tf.range(self.config.epochs):
             with tf.GradientTape() as tape:
-                q = tf.cast(tf.gather(self.model(states, training=True), actions, batch_dims=1),
+                q = tf.cast(tf.gather(self._online(states, training=True), actions, batch_dims=1),
                             tf.float32)
                 if self.config.replay == "prioritized":  # the mean of the weighted losses
                     loss = self.loss_fn(y[:, None], q[:, None], sample_weight=weights)

@@ -43,6 +43,10 @@ VARIANTS = {
     "atari100k, mixed_bfloat16, shift, nothing in XLA": ("a100k_shift", "mixed_bfloat16", False,
                                                          True, {}),
     "car CNN (batch 64), float32": ("car", "float32", True, False, {}),
+    "car CNN (batch 64), float32, transpose outside XLA (before)": ("car", "float32", True, False,
+                                                                   {"BENCH_NO_XLA_PREFIX": "1"}),
+    "thesis CNN, float32, transpose outside XLA (before)": ("thesis", "float32", True, False,
+                                                            {"BENCH_NO_XLA_PREFIX": "1"}),
     "car CNN (batch 64), mixed_bfloat16": ("car", "mixed_bfloat16", True, False, {}),
 }
 
@@ -88,6 +92,7 @@ def build(network_name, precision, fused, double):
     from config import preset
     from network import DeepQNetwork
     DeepQNetwork.fuse_update = fused
+    DeepQNetwork.xla_prefix = not os.environ.get("BENCH_NO_XLA_PREFIX")
     if network_name == "car":
         config = CAR.replace(precision=precision, seed=0)
         return DeepQNetwork(5, config=config, builders={"car_cnn": car_racing.car_cnn})
@@ -183,8 +188,9 @@ def profile(name, steps=20):
                 op = plane.event_metadata[event.metadata_id].name
                 if "/" in op and ":" in op:  # a kernel of the compiled step: "scope/name:Type"
                     kinds[op.rsplit(":", 1)[1]] += event.duration_ps / 1e9 / steps
-                elif op.startswith("CpuExecutable::Execute"):  # the XLA-compiled update
-                    kinds["XLA: the fused optimizer update"] += event.duration_ps / 1e9 / steps
+                elif op.startswith("CpuExecutable::Execute"):  # an XLA-compiled part
+                    kinds["XLA: the optimizer update, the layers before the first conv"] += \
+                        event.duration_ps / 1e9 / steps
     print(f"{name}: {1e3 * wall:.1f} ms per step (wall); kernel time per step by op type, "
           f"{sum(kinds.values()):.1f} ms in all:")
     for kind, ms in kinds.most_common(14):

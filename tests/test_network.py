@@ -158,3 +158,38 @@ def test_the_fused_optimizer_update_equals_keras_own(monkeypatch):
     for fused, plain in ((weights[0], weights[1]), (weights[2], weights[3])):
         for a, b in zip(fused, plain):
             assert a == pytest.approx(b, abs=1e-6)
+
+
+@pytest.mark.parametrize("report", ["thesis", "car_racing_fast"])
+def test_the_layers_before_the_first_conv_in_xla_train_as_keras_runs_them(report, monkeypatch):
+    """The learner's split model (the transpose and scaling as one XLA kernel, the rest as it
+    is) takes the same steps as the whole Keras model, Double DQN's next-state passes too."""
+    from network import split_at_first_conv
+    rng = np.random.default_rng(0)
+    if report == "thesis":
+        config, shape, builders = preset("thesis").replace(double_dqn=True), (4, 84, 84), None
+    else:
+        import car_racing
+        from car_racing.settings import FAST
+        config, shape = FAST.replace(precision="float32"), (3, 96, 96)
+        builders = {"car_cnn": car_racing.car_cnn}
+    sample = (rng.integers(0, 256, (8, *shape), dtype=np.uint8), rng.integers(0, 5, 8),
+              rng.normal(size=8).astype(np.float32),
+              rng.integers(0, 256, (8, *shape), dtype=np.uint8), np.zeros(8, np.float32))
+    weights, losses = [], []
+    for split in (True, False):
+        monkeypatch.setattr(DeepQNetwork, "xla_prefix", split)
+        keras.utils.set_random_seed(0)
+        net = DeepQNetwork(5, input_dimension=shape, config=config.replace(seed=0),
+                           builders=builders)
+        assert (net._online is not net.model) == split  # the learner's path is the split one
+        prefix, body = split_at_first_conv(net.model)
+        assert not any(layer.weights for layer in prefix.layers)
+        assert len(body.trainable_variables) == len(net.model.trainable_variables)
+        start = net.model.get_weights()
+        losses.append([net.train(sample) for _ in range(3)])
+        weights.append(net.model.get_weights())
+        assert all(not np.allclose(a, b) for a, b in zip(weights[-1], start))  # it trained
+    assert losses[0] == pytest.approx(losses[1], rel=1e-5)
+    for a, b in zip(*weights):
+        assert a == pytest.approx(b, abs=1e-5)

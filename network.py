@@ -110,23 +110,29 @@ def q_head(x, total_action, config):
     return layers.Add(name="q_values")([value, centred])
 
 
+# layers that only move or scale the frames: the ones the learner may run in XLA
+LAYOUT_LAYERS = (layers.InputLayer, layers.Permute, layers.Reshape, layers.Rescaling)
+
+
 def split_at_first_conv(model):
-    """(prefix, body) of `model` cut at the input of its first convolution, when the layers
-    before it hold no weights (the move to channels-last, the scaling); else None. The body
-    shares the model's layers, so its weights and losses are the model's."""
+    """(prefix, body) of `model` cut at the input of its first convolution, when only layout
+    and scaling layers come before it; else None. The body shares the model's layers, so its
+    weights and losses are the model's."""
     convs = [layer for layer in model.layers if isinstance(layer, layers.Conv2D)]
     if not convs:
         return None
-    cut = convs[0].input
     before = model.layers[:model.layers.index(convs[0])]
-    if any(layer.weights for layer in before):
+    if len(before) < 2 or not all(isinstance(layer, LAYOUT_LAYERS) for layer in before):
         return None
-    return keras.Model(model.input, cut), keras.Model(cut, model.output)
+    try:
+        return keras.Model(model.input, convs[0].input), keras.Model(convs[0].input, model.output)
+    except ValueError:  # a branch that bypasses the first conv
+        return None
 
 
 class DeepQNetwork:
     fuse_update = True  # the optimizer's update as one XLA kernel (bench_learner turns it off)
-    xla_prefix = True  # the layers before the first conv as one XLA kernel (the same)
+    xla_prefix = True  # the layers before the first conv as one XLA kernel (bench_learner: off)
 
     def __init__(self, total_action, learning_rate=None, input_dimension=None, batch_size=None,
                  discount_factor=None, load_path=None, config=None, input_dtype="uint8",
@@ -195,10 +201,9 @@ class DeepQNetwork:
                                   jit_compile=self.config.jit_compile)
         self._forward = tf.function(lambda s: self.model(s, training=False),
                                     input_signature=[tf.TensorSpec(state[1:], self.input_dtype)])
-        # TensorFlow's transpose of a batch of stacked frames to channels-last is slow on CPU
-        # (10.8 ms of a 60 ms car CNN step per call, 3 calls a step; 3.0 ms in XLA), and XLA's
-        # convolutions slower still: so the learner runs the weightless layers before the
-        # first conv as one XLA kernel and the rest as they are (bench_learner.py).
+        # TensorFlow's CPU transpose of a batch of stacked frames to channels-last is slow and
+        # XLA's convolutions slower still: the learner runs the layers before the first conv
+        # as one XLA kernel and the rest as they are (README, "The learner, lever by lever").
         self._online = self._learner_path(self.model)
         self._target = self._learner_path(self.target_model)
         self._sync = tf.function(self._assign_target)
@@ -215,8 +220,8 @@ class DeepQNetwork:
         self._shift = tf.function(shift, jit_compile=True) if fuse else shift
 
     def _learner_path(self, model):
-        split = split_at_first_conv(model) if self.xla_prefix and not self.config.jit_compile \
-            else None
+        whole_in_xla = self.config.jit_compile
+        split = split_at_first_conv(model) if self.xla_prefix and not whole_in_xla else None
         if split is None:
             return model
         prefix, body = split

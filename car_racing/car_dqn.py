@@ -90,36 +90,50 @@ def visited_tiles(car):
     return [tile.idx for tile in car.road if tile.road_visited]
 
 
-def skipped_tiles(visited, margin=0):
+def skipped_tiles(visited, margin=0, furthest=None):
     """Unvisited tiles at least `margin` behind the furthest visited one (tiles are numbered
-    from the start along the way the car faces)."""
-    last = max(visited, default=-1) - margin
+    from the start along the way the car faces; `furthest` defaults to the highest visited)."""
+    last = (max(visited, default=-1) if furthest is None else furthest) - margin
     return max(last + 1 - sum(1 for tile in visited if tile <= last), 0)
 
 
+def advanced(furthest, visited, window):
+    """The furthest tile reached, moved on only to visited tiles up to `window` ahead of it
+    (half the lap): a car that spins back over the start line onto the lap's last tiles has
+    not reached them."""
+    ahead = [tile for tile in visited if 0 < tile - furthest <= window]
+    return max(ahead, default=furthest)
+
+
 class SkipPenalty(gym.Wrapper):
-    """Marks `info["learn_penalty"] = penalty` on an agent step that leaves tiles unvisited
-    `margin` tiles behind the furthest visited one (a cut corner; the margin lets a wheel
-    touch the next tiles out of order): at the test such a lap never completes and drives on
-    to the frame cap, a cost far beyond the discount's horizon. The reward itself, so the
-    score, is the env's; only the stored reward pays the penalty."""
+    """Marks `info["learn_penalty"] = penalty` on an agent step that leaves more tiles
+    unvisited `margin` tiles behind the furthest one reached (a cut corner; the margin lets a
+    wheel touch the next tiles out of order): at the test such a lap never completes and
+    drives on to the frame cap, a cost far beyond the discount's horizon. The reward itself,
+    so the score, is the env's; only the stored reward pays the penalty."""
 
     def __init__(self, env, penalty, margin=3):
         super().__init__(env)
-        self.penalty, self.margin, self.skipped = penalty, margin, 0
+        self.penalty, self.margin = penalty, margin
+        self.furthest = self.skipped = 0
 
     def reset(self, **kwargs):
         result = self.env.reset(**kwargs)
-        self.skipped = skipped_tiles(visited_tiles(self.env.unwrapped), self.margin)
+        self.furthest = self.skipped = 0
+        self.count(visited_tiles(self.env.unwrapped))
         return result
 
     def step(self, action):
         observation, reward, terminated, truncated, info = self.env.step(action)
-        skipped = skipped_tiles(visited_tiles(self.env.unwrapped), self.margin)
-        if skipped > self.skipped:
+        before = self.skipped
+        if self.count(visited_tiles(self.env.unwrapped)) > before:
             info = {**info, "learn_penalty": self.penalty}
-        self.skipped = skipped
         return observation, reward, terminated, truncated, info
+
+    def count(self, visited):
+        self.furthest = advanced(self.furthest, visited, len(self.env.unwrapped.road) // 2)
+        self.skipped = skipped_tiles(visited, self.margin, self.furthest)
+        return self.skipped
 
 
 class EarlyStop(gym.Wrapper):

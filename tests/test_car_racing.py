@@ -140,10 +140,11 @@ def test_the_skip_penalty_marks_a_cut_corner_in_training_only():
     env, _ = make_car_env(CAR.replace(skip_penalty=50.0))
     env.reset(seed=0)
     car = env.unwrapped
+    car.road[-1].road_visited = True  # spun back over the start line: the lap's last tile
     for _ in range(30):  # gas down the first straight: every tile in order
         _, _, _, _, info = env.step(1)
         assert "learn_penalty" not in info
-    furthest = max(visited_tiles(car))
+    furthest = max(visited_tiles(car)[:-1])
     car.road[furthest + 2].road_visited = True  # a wheel on the next tiles out of order: no cost
     _, reward, *_, info = env.step(3)
     assert "learn_penalty" not in info
@@ -155,8 +156,43 @@ def test_the_skip_penalty_marks_a_cut_corner_in_training_only():
     env.close()
     for config, for_eval in ((CAR, False), (CAR.replace(skip_penalty=50.0), True)):
         other, _ = make_car_env(config, for_eval=for_eval)  # off by default; tests never pay it
-        assert not isinstance(other, SkipPenalty)
+        layers = [other]
+        while hasattr(layers[-1], "env"):
+            layers.append(layers[-1].env)
+        assert not any(isinstance(layer, SkipPenalty) for layer in layers)
         other.close()
+
+
+def test_a_learn_penalty_reaches_its_lane_through_a_vector_env():
+    """The batched infos of Gymnasium's vector envs (the 2 worker lanes batch them alike),
+    read back per lane as the loop reads them: on a step, and on an episode's last step."""
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode, SyncVectorEnv
+    from lanes import _lane_info
+
+    class Marked(gym.Wrapper):  # lane 1 marks every step; CartPole ends soon on action 0
+        def __init__(self, env, lane):
+            super().__init__(env)
+            self.lane = lane
+
+        def step(self, action):
+            *out, info = self.env.step(action)
+            return (*out, {**info, "learn_penalty": 7.0} if self.lane else info)
+
+    vector = SyncVectorEnv([lambda lane=lane: Marked(gym.make("CartPole-v1"), lane)
+                            for lane in (0, 1)], autoreset_mode=AutoresetMode.SAME_STEP)
+    vector.reset(seed=0)
+    seen = []
+    for _ in range(60):
+        *_, terminated, truncated, infos = vector.step(np.zeros(2, np.int64))
+        if terminated[1] or truncated[1]:
+            seen.append(("end", _lane_info(infos["final_info"], 1).get("learn_penalty"),
+                         _lane_info(infos.get("final_info", {}), 0).get("learn_penalty")))
+            break
+        seen.append(("step", _lane_info(infos, 1).get("learn_penalty"),
+                     _lane_info(infos, 0).get("learn_penalty")))
+    vector.close()
+    assert seen[-1][0] == "end" and all(row[1:] == (7.0, None) for row in seen)
 
 
 @pytest.fixture(scope="module")

@@ -183,8 +183,7 @@ def test_the_layers_before_the_first_conv_in_xla_train_as_keras_runs_them(report
         net = DeepQNetwork(5, input_dimension=shape, config=config.replace(seed=0),
                            builders=builders)
         assert (net._online is not net.model) == split  # the learner's path is the split one
-        prefix, body = split_at_first_conv(net.model)
-        assert not any(layer.weights for layer in prefix.layers)
+        _, body = split_at_first_conv(net.model)
         assert len(body.trainable_variables) == len(net.model.trainable_variables)
         start = net.model.get_weights()
         losses.append([net.train(sample) for _ in range(3)])

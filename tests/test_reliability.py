@@ -131,7 +131,9 @@ def test_ctrl_c_during_the_plot_command_is_one_line_and_exit_130(tmp_path):
     (tmp_path / "log.csv").write_text(",".join(run_folder.LOG_FIELDS) + "\n" + rows)
     process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), "plot", str(tmp_path)],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.0)  # 400,000 rows take several seconds to read and draw
+    # past the imports (up to 1.4 s on a slow 2-core machine), inside the reading and drawing
+    # of 400,000 rows (8 s there)
+    time.sleep(2.0)
     process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=30)
     assert process.returncode == 130

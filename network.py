@@ -204,8 +204,7 @@ class DeepQNetwork:
         # TensorFlow's CPU transpose of a batch of stacked frames to channels-last is slow and
         # XLA's convolutions slower still: the learner runs the layers before the first conv
         # as one XLA kernel and the rest as they are (README, "The learner, lever by lever").
-        self._online = self._learner_path(self.model)
-        self._target = self._learner_path(self.target_model)
+        self._prefix, self._online, self._target = self._learner_parts()
         self._sync = tf.function(self._assign_target)
         # The optimizer's update is a dozen elementwise passes over every weight; XLA fuses
         # them into one (1.5 ms of a 20 ms float32 CNN step here, 3.7 of 18 in bfloat16:
@@ -219,14 +218,16 @@ class DeepQNetwork:
                                       augmentation.shift(s2, moves[:, 2:]))
         self._shift = tf.function(shift, jit_compile=True) if fuse else shift
 
-    def _learner_path(self, model):
+    def _learner_parts(self):
+        """(prefix, online body, target body) of the learner's passes: the prefix, the same
+        weightless layers in both nets, runs once per batch of states."""
         whole_in_xla = self.config.jit_compile
-        split = split_at_first_conv(model) if self.xla_prefix and not whole_in_xla else None
-        if split is None:
-            return model
-        prefix, body = split
+        online = split_at_first_conv(self.model) if self.xla_prefix and not whole_in_xla else None
+        if online is None:
+            return (lambda s: s), self.model, self.target_model
+        prefix, body = online
         compiled = tf.function(lambda s: prefix(s, training=False), jit_compile=True)
-        return lambda s, training: body(compiled(s), training=training)
+        return compiled, body, split_at_first_conv(self.target_model)[1]
 
     def trace(self):
         """Trace the compiled training burst and forward pass now, not inside their first call
@@ -240,6 +241,7 @@ class DeepQNetwork:
         Littman 2017). target_network=False takes them from the online net (DeepMellow), and
         so does a target synced every training step, which holds the same weights."""
         separate = self.config.target_network and not self.target_is_online
+        next_states = self._prefix(next_states)
         online = self._online(next_states, training=False) if (
             self.config.double_dqn or not separate) else None
         next_q = self._target(next_states, training=False) if separate else online
@@ -269,6 +271,7 @@ class DeepQNetwork:
             states, next_states = self._shift(states, next_states, shifts)
         y = tf.stop_gradient(self.targets(rewards, next_states, terminals, discounts))
         loss, errors = tf.constant(0.0), tf.zeros_like(y)
+        states = self._prefix(states)
         for _ in tf.range(self.config.epochs):
             with tf.GradientTape() as tape:
                 q = tf.cast(tf.gather(self._online(states, training=True), actions, batch_dims=1),

@@ -48,6 +48,14 @@ VARIANTS = {
     "thesis CNN, float32, transpose outside XLA (before)": ("thesis", "float32", True, False,
                                                             {"BENCH_NO_XLA_PREFIX": "1"}),
     "car CNN (batch 64), mixed_bfloat16": ("car", "mixed_bfloat16", True, False, {}),
+    "car CNN (batch 64), float32, oneDNN off": ("car", "float32", True, False,
+                                                {"TF_ENABLE_ONEDNN_OPTS": "0"}),
+    "car CNN (batch 64), float32, oneDNN on": ("car", "float32", True, False,
+                                               {"TF_ENABLE_ONEDNN_OPTS": "1"}),
+    "thesis CNN, float32, oneDNN off": ("thesis", "float32", True, False,
+                                        {"TF_ENABLE_ONEDNN_OPTS": "0"}),
+    "thesis CNN, float32, oneDNN on": ("thesis", "float32", True, False,
+                                       {"TF_ENABLE_ONEDNN_OPTS": "1"}),
 }
 
 

@@ -14,9 +14,15 @@ The command line itself is `cli.py`; the thesis's own names are importable from 
 import importlib
 import sys
 
-import cli
-from evaluation import evaluate  # noqa: F401  (the thesis's names live here too)
-from preprocessing import preprocess, shift  # noqa: F401
+try:  # Ctrl-C while the imports run (seconds on a slow machine) is one line too
+    import cli
+    from evaluation import evaluate  # noqa: F401  (the thesis's names live here too)
+    from preprocessing import preprocess, shift  # noqa: F401
+except KeyboardInterrupt:
+    if __name__ != "__main__":
+        raise
+    print("stopped during start-up (interrupted); nothing was written", file=sys.stderr)
+    sys.exit(130)
 
 # The report packages this command knows, by report name: each is imported only when its
 # preset is named (`--config car_racing`) or its checkpoint loaded, so the core never

@@ -125,16 +125,41 @@ def test_a_non_finite_loss_stops_with_exit_1_and_keeps_the_checkpoint(tmp_path):
     assert (tmp_path / "checkpoint.h5").read_bytes() == saved
 
 
+# main.py with Ctrl-C pressed (SIGINT to its own process) when the plot command starts reading
+# the log, or when main.py imports its first module: wherever it lands, one line and exit 130
+INTERRUPTED_AT = r"""
+import os, runpy, signal, sys
+root, where = sys.argv[1], sys.argv[2]
+sys.path.insert(0, root)
+sys.argv = [os.path.join(root, "main.py")] + sys.argv[3:]
+
+class InterruptAtImport:
+    def find_spec(self, name, path=None, target=None):
+        if name == "cli":
+            os.kill(os.getpid(), signal.SIGINT)
+        return None
+
+if where == "import":
+    sys.meta_path.insert(0, InterruptAtImport())
+else:
+    import plotting
+    reading = plotting.read_log
+    def read_log(path):
+        os.kill(os.getpid(), signal.SIGINT)
+        return reading(path)
+    plotting.read_log = read_log
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
 def test_ctrl_c_during_the_plot_command_is_one_line_and_exit_130(tmp_path):
     import run_folder
-    rows = "".join(f"{i},{10 * i},10,{i % 50},0.5,0.1,{i},20.0,{i}\n" for i in range(1, 400_001))
+    rows = "".join(f"{i},{10 * i},10,{i % 50},0.5,0.1,{i},20.0,{i}\n" for i in range(1, 1001))
     (tmp_path / "log.csv").write_text(",".join(run_folder.LOG_FIELDS) + "\n" + rows)
-    process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), "plot", str(tmp_path)],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    # past the imports (up to 1.4 s on a slow 2-core machine), inside the reading and drawing
-    # of 400,000 rows (8 s there)
-    time.sleep(2.0)
-    process.send_signal(signal.SIGINT)
-    _, err = process.communicate(timeout=30)
-    assert process.returncode == 130
-    assert err.strip().splitlines() == ["plot stopped (interrupted)"]
+    for where, line in [("plot", "plot stopped (interrupted)"),
+                        ("import", "stopped during start-up (interrupted); nothing was written")]:
+        process = subprocess.run([sys.executable, "-c", INTERRUPTED_AT, str(ROOT), where, "plot",
+                                  str(tmp_path)], capture_output=True, text=True, timeout=120)
+        assert process.returncode == 130, (where, process.stderr[-2000:])
+        assert process.stderr.strip().splitlines() == [line], where
+        assert not list(tmp_path.glob("*.png")), where  # stopped before drawing anything

@@ -133,6 +133,7 @@ def split_at_first_conv(model):
 class DeepQNetwork:
     fuse_update = True  # the optimizer's update as one XLA kernel (bench_learner turns it off)
     xla_prefix = True  # the layers before the first conv as one XLA kernel (bench_learner: off)
+    call_traced = True  # train bursts call the traced function with tensors (bench_learner: off)
 
     def __init__(self, total_action, learning_rate=None, input_dimension=None, batch_size=None,
                  discount_factor=None, load_path=None, config=None, input_dtype="uint8",
@@ -199,6 +200,8 @@ class DeepQNetwork:
                  tf.TensorSpec((), tf.int64), tf.TensorSpec((), tf.int64)]
         self._burst = tf.function(self._train_burst, input_signature=burst,
                                   jit_compile=self.config.jit_compile)
+        self._burst_dtypes = [spec.dtype.as_numpy_dtype for spec in burst]
+        self._burst_traced = None
         self._forward = tf.function(lambda s: self.model(s, training=False),
                                     input_signature=[tf.TensorSpec(state[1:], self.input_dtype)])
         # TensorFlow's CPU transpose of a batch of stacked frames to channels-last is slow and
@@ -232,7 +235,7 @@ class DeepQNetwork:
     def trace(self):
         """Trace the compiled training burst and forward pass now, not inside their first call
         (so a run's timers and its first steps measure the loop, not TensorFlow's tracing)."""
-        self._burst.get_concrete_function()
+        self._burst_traced = self._burst.get_concrete_function()
         self._forward.get_concrete_function()
 
     def next_values(self, next_states):
@@ -330,10 +333,15 @@ class DeepQNetwork:
                   else np.zeros((*actions.shape, 4), np.int32))
         weights = (np.asarray(batch[7], np.float32).reshape(minibatches, -1) if len(batch) > 7
                    else np.ones(actions.shape, np.float32))
-        losses, errors = self._burst(states, actions.astype(np.int32), rewards.astype(np.float32),
-                                     next_states, terminals.astype(np.float32),
-                                     discounts.astype(np.float32), shifts, weights,
-                                     np.int64(self._sync_every()), np.int64(done))
+        inputs = (states, actions, rewards, next_states, terminals, discounts, shifts, weights,
+                  self._sync_every(), done)
+        if self._burst_traced is None:
+            self.trace()
+        # The traced function called with tensors: tf.function's own binding and casting of
+        # ten NumPy arguments cost as much as an MLP's step (bench_learner.py, "cartpole MLP")
+        call = self._burst_traced if self.call_traced else self._burst
+        losses, errors = call(*(tf.constant(np.asarray(part, dtype))
+                                for part, dtype in zip(inputs, self._burst_dtypes)))
         return losses.numpy(), errors.numpy()
 
     def _sync_every(self):

@@ -43,6 +43,11 @@ VARIANTS = {
     "atari100k, mixed_bfloat16, shift, nothing in XLA": ("a100k_shift", "mixed_bfloat16", False,
                                                          True, {}),
     "car CNN (batch 64), float32": ("car", "float32", True, False, {}),
+    "car CNN (batch 64), float32, tf.function binds NumPy arguments (before)":
+        ("car", "float32", True, False, {"BENCH_POLY_CALL": "1"}),
+    "cartpole MLP (64-64, batch 64), float32": ("mlp", "float32", True, True, {}),
+    "cartpole MLP, float32, tf.function binds NumPy arguments (before)":
+        ("mlp", "float32", True, True, {"BENCH_POLY_CALL": "1"}),
     "car CNN (batch 64), float32, transpose outside XLA (before)": ("car", "float32", True, False,
                                                                    {"BENCH_NO_XLA_PREFIX": "1"}),
     "thesis CNN, float32, transpose outside XLA (before)": ("thesis", "float32", True, False,
@@ -101,6 +106,10 @@ def build(network_name, precision, fused, double):
     from network import DeepQNetwork
     DeepQNetwork.fuse_update = fused
     DeepQNetwork.xla_prefix = not os.environ.get("BENCH_NO_XLA_PREFIX")
+    DeepQNetwork.call_traced = not os.environ.get("BENCH_POLY_CALL")
+    if network_name == "mlp":
+        config = preset("cartpole").replace(precision=precision, seed=0)
+        return DeepQNetwork(2, config=config, input_dimension=(4,), input_dtype="float32")
     if network_name == "car":
         config = CAR.replace(precision=precision, seed=0)
         return DeepQNetwork(5, config=config, builders={"car_cnn": car_racing.car_cnn})
@@ -131,7 +140,7 @@ def warmed(name):
     net = build(network_name, precision, fused, double)
     rng = np.random.default_rng(0)
     size = net.config.batch_size
-    states = rng.integers(0, 256, (2, size, *net.input_dimension), dtype=np.uint8)
+    states = rng.integers(0, 256, (2, size, *net.input_dimension)).astype(net.input_dtype.as_numpy_dtype)
     batch = (states[0], rng.integers(0, net.total_action, size),
              rng.normal(size=size).astype(np.float32), states[1], np.zeros(size, np.float32))
     if net.config.augment == "shift":  # the discounts and the moves of s and s'

@@ -2,6 +2,7 @@
 settled before anything reads them, errors raised in the loop, and never under deterministic."""
 import numpy as np
 import pytest
+import tensorflow as tf
 
 import training
 from callbacks import save_checkpoint
@@ -83,7 +84,7 @@ def test_an_error_in_the_thread_is_raised_where_the_loop_waits():
     agent = make_agent(cartpole(learner_thread=True))
     bad = (np.zeros((8, 3), np.float32), np.zeros(8), np.zeros(8), np.zeros((8, 3)), np.zeros(8))
     agent.learner.submit(bad, 1, 0)  # 3 state features for a network of 4
-    with pytest.raises(TypeError, match="Binding inputs"):
+    with pytest.raises(tf.errors.InvalidArgumentError, match="incompatible"):
         agent.wait()
     assert agent.learner.running is None
 

@@ -140,7 +140,8 @@ def warmed(name):
     net = build(network_name, precision, fused, double)
     rng = np.random.default_rng(0)
     size = net.config.batch_size
-    states = rng.integers(0, 256, (2, size, *net.input_dimension)).astype(net.input_dtype.as_numpy_dtype)
+    states = rng.integers(0, 256, (2, size, *net.input_dimension))
+    states = states.astype(net.input_dtype.as_numpy_dtype)
     batch = (states[0], rng.integers(0, net.total_action, size),
              rng.normal(size=size).astype(np.float32), states[1], np.zeros(size, np.float32))
     if net.config.augment == "shift":  # the discounts and the moves of s and s'

@@ -339,9 +339,11 @@ class DeepQNetwork:
             self.trace()
         # The traced function called with tensors: tf.function's own binding and casting of
         # ten NumPy arguments cost as much as an MLP's step (bench_learner.py, "cartpole MLP")
-        call = self._burst_traced if self.call_traced else self._burst
-        losses, errors = call(*(tf.constant(np.asarray(part, dtype))
-                                for part, dtype in zip(inputs, self._burst_dtypes)))
+        parts = [np.asarray(part, dtype) for part, dtype in zip(inputs, self._burst_dtypes)]
+        if self.call_traced:
+            losses, errors = self._burst_traced(*map(tf.constant, parts))
+        else:
+            losses, errors = self._burst(*parts)
         return losses.numpy(), errors.numpy()
 
     def _sync_every(self):

@@ -10,6 +10,7 @@ import contextlib
 import json
 import logging
 import os
+import signal
 import sys
 import tempfile
 import time
@@ -228,6 +229,8 @@ def build_agent(report, config, pipeline, total_action, observation_space=None):
         return Agent(total_action, input_dimension=pipeline.state_shape, config=config,
                      frame_dtype=pipeline.frame_dtype, observation_bounds=bounds,
                      exploration=report.exploration, builders=report.networks)
+    except UserError:  # the network's own refusal already says what to change
+        raise
     except Exception as error:  # Keras refusing the layers these settings make, or memory
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise UserError(f"network={config.network} cannot be built for states "
@@ -442,7 +445,9 @@ def plot_command(argv):
 def guarded(command, interrupted="stopped during start-up (interrupted); nothing was written"):
     """Run `command()`: a user mistake is one line on stderr and exit 2, a TrainingError exit 1,
     an interrupt that reaches here (before the stop flag takes signals over, or its second
-    one) a line saying which and exit 130."""
+    one) a line saying which and exit 130. The signal handlers it found are put back, so a
+    caller in the same process (a notebook, a test) gets its own Ctrl-C back."""
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         return command()
     except UserError as error:
@@ -457,6 +462,10 @@ def guarded(command, interrupted="stopped during start-up (interrupted); nothing
     except TrainingError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
+    finally:
+        for sig, handler in handlers.items():
+            if handler is not None:  # None: set outside Python, cannot be put back
+                signal.signal(sig, handler)
 
 
 def main(argv=None, reports=None, prog="main.py", epilog=None, default_preset="thesis"):

@@ -16,6 +16,29 @@ def run_main(*args, cwd=None, timeout=120):
                           capture_output=True, text=True, cwd=cwd or ROOT, timeout=timeout)
 
 
+def run_here(*args, cwd=None, module="main"):
+    """`python main.py ARGS` (module="car_racing": `python -m car_racing ARGS`) run inside
+    this process, returned as `run_main` returns it: for commands that train nothing (the
+    refusals, --help, --show, plot), so that each does not pay a fresh interpreter's seconds
+    of TensorFlow import. The signal, import, crash and training tests keep fresh processes."""
+    import contextlib
+    import importlib
+    import io
+    entry = importlib.import_module("main" if module == "main" else f"{module}.__main__")
+    argv = list(map(str, args))
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    os.chdir(cwd or ROOT)  # contextlib.chdir is Python 3.11's; 3.10 is supported
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = entry.main(argv)
+    except SystemExit as exit:  # what the fresh process would exit with
+        code = exit.code
+    finally:
+        os.chdir(here)
+    return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
+
+
 @pytest.fixture
 def tiny_config():
     from config import preset

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from conftest import run_main
+from conftest import run_here, run_main
 from config import apply_overrides, preset
 from environment import make_gym_env
 from errors import UserError
@@ -116,8 +116,7 @@ def test_the_preset_trains_on_another_game_and_its_tests_state_their_protocol(tm
     summary = json.loads(result.stdout.strip().splitlines()[-1])
     assert summary["steps"] == 400 and summary["training_count"] > 150
     assert summary["final_eval"]["protocol"].startswith("1 episode, epsilon 0.001")
-    tested = run_main("--load", run_dir / "checkpoint.h5", "--evaluate", "1", "--json",
-                      timeout=300)
+    tested = run_here("--load", run_dir / "checkpoint.h5", "--evaluate", "1", "--json")
     assert tested.returncode == 0, tested.stderr[-2000:]
     assert "\nprotocol: 1 episode, epsilon 0.001" in tested.stdout
     assert "sticky actions 0" in json.loads(tested.stdout.strip().splitlines()[-1])["protocol"]

@@ -13,7 +13,7 @@ from car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, SkipPe
                                 gas_weights, learn_reward, make_car_env, visited_tiles)
 from car_racing.processimage import BAR_ROWS, LUMA, grass_mask, processimage
 from car_racing.settings import FAST, PRESET as CAR
-from tests.conftest import ROOT, training_parts
+from tests.conftest import ROOT, run_here, training_parts
 
 
 def run_car(*args, timeout=240):
@@ -261,8 +261,8 @@ def test_the_replay_holds_the_increment_and_the_log_the_raw_score(tmp_path):
 
 def test_results_and_resume(car_run, tmp_path):
     run_dir, _ = car_run
-    result = run_car("results", "--load", run_dir / "checkpoint.h5", "--episodes", "3",
-                     "--out", tmp_path, "--json")
+    result = run_here("results", "--load", run_dir / "checkpoint.h5", "--episodes", "3",
+                      "--out", tmp_path, "--json", module="car_racing")
     assert result.returncode == 0, result.stderr[-3000:]
     assert " ± " in result.stdout
     summary = json.loads(result.stdout.strip().splitlines()[-1])
@@ -296,11 +296,11 @@ def test_a_checkpoint_from_before_the_mask_setting_loads_with_the_bar_black(car_
 def test_the_car_settings_that_shape_its_network_are_fixed_on_load(car_run):
     run_dir, _ = car_run
     for setting in ("dropout=0.5", "car_actions=12", "mask=bar"):
-        result = run_car("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set", setting)
+        result = run_here("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set", setting,
+                          module="car_racing")
         assert result.returncode == 2 and "network computes" in result.stderr, result.stderr
     # main.py finds the car report by the name its checkpoint gives (its lazy table)
-    from tests.conftest import run_main
-    result = run_main("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set",
+    result = run_here("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set",
                       "car_actions=12")
     assert result.returncode == 2 and "car_actions: changes what" in result.stderr, result.stderr
 
@@ -314,7 +314,7 @@ def test_the_car_settings_that_shape_its_network_are_fixed_on_load(car_run):
     (["plot", "/nonexistent", "--out", "x.png"], "give two or more run folders"),
 ])
 def test_car_user_errors(args, fragment):
-    result = run_car(*args)
+    result = run_here(*args, module="car_racing")
     assert result.returncode == 2, result.stdout + result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in result.stderr
@@ -350,7 +350,8 @@ def test_the_comparison_plots_by_episode_or_by_agent_steps(car_run, tmp_path, mo
     assert command.plot([str(run_dir), str(run_dir), "--by", "steps", "--out", str(out)]) == 0
     compare = next(ax for ax in axes if ax.get_xlabel() == "agent steps")
     assert list(compare.lines[0].get_xdata()) == list(steps) and out.stat().st_size > 0
-    assert "give two or more" in run_car("plot", run_dir, "--by", "steps").stderr
+    assert "give two or more" in run_here("plot", run_dir, "--by", "steps",
+                                          module="car_racing").stderr
 
 
 def test_the_fast_preset_keeps_the_report_and_changes_only_its_levers():
@@ -389,8 +390,8 @@ def test_the_fast_preset_trains_resumes_and_keeps_its_best_by_evaluation(tmp_pat
 
 def test_the_lap_bench_plays_the_tests_own_episodes(car_run, tmp_path):
     checkpoint = car_run[0] / "checkpoint.h5"
-    test = run_car("results", "--load", checkpoint, "--episodes", "2", "--out", tmp_path,
-                   "--json")
+    test = run_here("results", "--load", checkpoint, "--episodes", "2", "--out", tmp_path,
+                    "--json", module="car_racing")
     laps = subprocess.run([sys.executable, "bench/car_racing_laps.py", "--load", checkpoint,
                            "--episodes", "2"], capture_output=True, text=True, cwd=ROOT,
                           timeout=240)

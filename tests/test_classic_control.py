@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from tests.conftest import run_main
+from tests.conftest import run_here, run_main
 
 
 def test_mountain_car_checkpoint_maps_raw_observations_in_plain_keras(tmp_path):
@@ -22,20 +22,20 @@ def test_mountain_car_checkpoint_maps_raw_observations_in_plain_keras(tmp_path):
     assert q.shape == (2, 3) and np.isfinite(q).all()
     # the normalisation is inside the model: the box's corner maps to (1, 1)
     assert model.get_layer("normalize")(raw).numpy()[1] == pytest.approx([1.0, 1.0])
-    plotted = run_main("plot", tmp_path, tmp_path, "--out", tmp_path / "seeds.png")
+    plotted = run_here("plot", tmp_path, tmp_path, "--out", tmp_path / "seeds.png")
     assert plotted.returncode == 0, plotted.stderr[-2000:]
     assert (tmp_path / "seeds.png").stat().st_size > 1000
 
 
 def test_normalize_inputs_needs_finite_bounds(tmp_path):
-    refused = run_main("--config", "cartpole_zoo", "--steps", "10", "--run-dir", tmp_path,
+    refused = run_here("--config", "cartpole_zoo", "--steps", "10", "--run-dir", tmp_path,
                        "--set", "normalize_inputs=1")
     assert refused.returncode == 2
     assert "no finite bounds" in refused.stderr and "Traceback" not in refused.stderr
 
 
 def test_mellowmax_and_double_dqn_are_refused_together(tmp_path):
-    refused = run_main("--config", "mountain_car", "--steps", "10", "--run-dir", tmp_path,
+    refused = run_here("--config", "mountain_car", "--steps", "10", "--run-dir", tmp_path,
                        "--set", "operator=mellowmax")
     assert refused.returncode == 2 and "double_dqn" in refused.stderr
 

@@ -1,11 +1,12 @@
-"""The command line, run as a user runs it: real envs, real files, fresh processes."""
+"""The command line, run as a user runs it: real envs, real files, fresh processes (the
+refusals, which end before anything trains, inside this one: `run_here`)."""
 import csv
 import json
 import time
 
 import pytest
 
-from tests.conftest import Running, run_main
+from tests.conftest import Running, run_here, run_main
 
 
 def assert_user_error(result, *fragments):
@@ -47,20 +48,30 @@ def assert_user_error(result, *fragments):
     (["--set", "learn_start=5000", "--steps", "10"], "learning would never start"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, fragment):
-    assert_user_error(run_main(*args), fragment)
+    assert_user_error(run_here(*args), fragment)
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--set", "warp=9"], "unknown setting"),  # refused before TensorFlow is imported
+    (["--config", "cartpole", "--set", "augment=shift", "--steps", "10"],  # by the network,
+     "error: augment=shift moves image frames"),  # in its own words
+])
+def test_a_refusal_from_a_fresh_process_is_one_line_and_exit_2(tmp_path, args, fragment):
+    assert_user_error(run_main(*args, "--run-dir", tmp_path / "run"), fragment)
+    assert not (tmp_path / "run").exists()
 
 
 def test_unwritable_run_folder(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    assert_user_error(run_main("--config", "cartpole", "--run-dir", blocker / "run"),
+    assert_user_error(run_here("--config", "cartpole", "--run-dir", blocker / "run"),
                       "not writable")
 
 
 def test_bad_checkpoint_files_change_nothing(tmp_path):
     text = tmp_path / "checkpoint.h5"
     text.write_text("not hdf5")
-    assert_user_error(run_main("--load", text, "--steps", "10"), "not a readable HDF5")
+    assert_user_error(run_here("--load", text, "--steps", "10"), "not a readable HDF5")
     assert text.read_text() == "not hdf5"
 
 
@@ -104,22 +115,26 @@ def test_resume_continues_counters_epsilon_and_log(cartpole_run):
 
 
 def test_evaluate_json_and_plot_command(cartpole_run):
+    import signal
     run_dir, _ = cartpole_run
-    result = run_main("--load", run_dir / "checkpoint.h5", "--evaluate", "3", "--json")
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    result = run_here("--load", run_dir / "checkpoint.h5", "--evaluate", "3", "--json")
     assert result.returncode == 0, result.stderr[-2000:]
+    # the test's stop flag had the signals; the caller's handlers are back
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
     summary = json.loads(result.stdout.strip().splitlines()[-1])
     assert summary["episodes"] == 3 and len(summary["scores"]) == 3
     assert {"mean", "std"} <= set(summary)
     assert " ± " in result.stdout
     (run_dir / "train_plot.png").unlink()
-    plotted = run_main("plot", run_dir)
+    plotted = run_here("plot", run_dir)
     assert plotted.returncode == 0 and (run_dir / "train_plot.png").exists()
-    assert_user_error(run_main("plot", run_dir / "nothing"), "no log.csv")
+    assert_user_error(run_here("plot", run_dir / "nothing"), "no log.csv")
 
 
 def test_checkpoint_of_another_env_is_refused(cartpole_run):
     run_dir, _ = cartpole_run
-    assert_user_error(run_main("--load", run_dir / "checkpoint.h5", "--env", "Acrobot-v1",
+    assert_user_error(run_here("--load", run_dir / "checkpoint.h5", "--env", "Acrobot-v1",
                                "--evaluate", "1"), "(4,)", "(6,)")
 
 
@@ -155,7 +170,7 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_0(tmp_path):
     assert process.returncode == 0, err[-2000:]
     assert "SIGINT: saving a checkpoint" in out
     assert (tmp_path / "checkpoint.h5").exists()
-    resumed = run_main("--load", tmp_path / "checkpoint.h5", "--evaluate", "1")
+    resumed = run_here("--load", tmp_path / "checkpoint.h5", "--evaluate", "1")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
 
 
@@ -186,14 +201,14 @@ def test_video_without_its_encoder_is_a_user_error(monkeypatch):
 
 def test_a_refused_start_leaves_no_empty_run_folder(tmp_path):
     run_dir = tmp_path / "new-run"
-    assert_user_error(run_main("--env", "Pendulum-v1", "--config", "cartpole", "--run-dir",
+    assert_user_error(run_here("--env", "Pendulum-v1", "--config", "cartpole", "--run-dir",
                                run_dir), "discrete actions")
     assert not run_dir.exists()
 
 
 def test_a_refused_start_leaves_no_run_folder(tmp_path):
     run_dir = tmp_path / "run"
-    assert_user_error(run_main("--config", "cartpole", "--set", "memory_size=100000000000",
+    assert_user_error(run_here("--config", "cartpole", "--set", "memory_size=100000000000",
                                "--steps", "10", "--run-dir", run_dir), "is free")
     assert not run_dir.exists()
 
@@ -223,14 +238,14 @@ def test_learning_starts_once_the_memory_is_full_when_learn_start_equals_its_siz
 def test_a_setting_that_changes_what_the_network_computes_is_fixed_on_load(cartpole_run, setting):
     run_dir, _ = cartpole_run
     before = (run_dir / "checkpoint.h5").read_bytes()
-    assert_user_error(run_main("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set",
+    assert_user_error(run_here("--load", run_dir / "checkpoint.h5", "--steps", "10", "--set",
                                setting), setting.partition("=")[0], "network computes")
     assert (run_dir / "checkpoint.h5").read_bytes() == before
 
 
 def test_the_same_value_of_a_fixed_setting_is_accepted_on_load(cartpole_run):
     run_dir, _ = cartpole_run
-    result = run_main("--load", run_dir / "checkpoint.h5", "--evaluate", "1", "--set",
+    result = run_here("--load", run_dir / "checkpoint.h5", "--evaluate", "1", "--set",
                       "normalize_inputs=0", "dueling=0")
     assert result.returncode == 0, result.stderr[-2000:]
 
@@ -243,17 +258,17 @@ def test_training_from_a_best_file_never_overwrites_the_run(tmp_path):
     assert trained.returncode == 0, trained.stderr[-2000:]
     best = next(run_dir.glob("*_best.h5"))
     saved = {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()}
-    refused = run_main("--load", best, "--steps", "100")
+    refused = run_here("--load", best, "--steps", "100")
     assert_user_error(refused, "overwrite", f"--load {run_dir / 'checkpoint.h5'}", "--run-dir")
     assert {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()} == saved
     # a fresh start in the used folder is refused the same way, even with only a best file
-    assert_user_error(run_main("--config", "cartpole", "--steps", "10", "--run-dir", run_dir),
+    assert_user_error(run_here("--config", "cartpole", "--steps", "10", "--run-dir", run_dir),
                       "already holds a run")
     assert {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()} == saved
     only_best = tmp_path / "only-best"
     only_best.mkdir()
     (only_best / best.name).write_bytes(best.read_bytes())
-    assert_user_error(run_main("--config", "cartpole", "--steps", "10", "--run-dir", only_best),
+    assert_user_error(run_here("--config", "cartpole", "--steps", "10", "--run-dir", only_best),
                       "already holds a run", best.name)
     # going on from the best weights in a new folder is allowed
     branch = tmp_path / "branch"
@@ -347,7 +362,7 @@ def test_video_records_every_evaluation_and_final_test_episode(tmp_path):
         assert meta["size"] == (600, 400) and meta["fps"] == 50
     # a later test of the same checkpoint numbers on: no recording is overwritten
     for first in (0, 2):
-        tested = run_main("--load", tmp_path / "checkpoint.h5", "--evaluate", "2", "--video")
+        tested = run_here("--load", tmp_path / "checkpoint.h5", "--evaluate", "2", "--video")
         assert tested.returncode == 0, tested.stderr[-2000:]
         assert {f"test-episode-{first}.mp4", f"test-episode-{first + 1}.mp4"} <= {
             p.name for p in videos.glob("test-*.mp4")}
@@ -357,7 +372,7 @@ def test_video_records_every_evaluation_and_final_test_episode(tmp_path):
 
 def test_video_with_nothing_to_record_is_a_user_error(tmp_path):
     pytest.importorskip("imageio_ffmpeg")
-    assert_user_error(run_main("--config", "cartpole", "--video", "--steps", "10", "--run-dir",
+    assert_user_error(run_here("--config", "cartpole", "--video", "--steps", "10", "--run-dir",
                                tmp_path / "run", "--set", "video_every=0"), "none of them")
     assert not (tmp_path / "run").exists()
 
@@ -457,7 +472,7 @@ def test_a_final_test_on_the_thesis_alias_id_ends_cleanly(tmp_path):
 
 def test_help_lists_every_preset_with_its_line():
     from config import PRESET_NOTES
-    result = run_main("--help")
+    result = run_here("--help")
     assert result.returncode == 0
     for name, note in [*PRESET_NOTES.items(), ("car_racing", "report 003"),
                        ("car_racing_fast", "report 003 tuned")]:
@@ -466,7 +481,7 @@ def test_help_lists_every_preset_with_its_line():
 
 
 def test_show_prints_the_preset_with_set_applied_and_exits_0(tmp_path):
-    result = run_main("--config", "cartpole", "--set", "batch_size=7", "--show", "--set",
+    result = run_here("--config", "cartpole", "--set", "batch_size=7", "--show", "--set",
                       "learning_rate=0.5", cwd=tmp_path)  # a repeated --set adds to the first
     assert result.returncode == 0 and result.stderr == ""
     lines = result.stdout.splitlines()
@@ -479,5 +494,5 @@ def test_show_prints_the_preset_with_set_applied_and_exits_0(tmp_path):
 
 
 def test_a_misspelt_preset_or_setting_gets_a_suggestion():
-    assert_user_error(run_main("--config", "atari10k"), "did you mean atari100k?")
-    assert_user_error(run_main("--set", "lerning_rate=1"), "did you mean learning_rate?")
+    assert_user_error(run_here("--config", "atari10k"), "did you mean atari100k?")
+    assert_user_error(run_here("--set", "lerning_rate=1"), "did you mean learning_rate?")

@@ -9,7 +9,7 @@ import sys
 import time
 
 import checkpoint
-from tests.conftest import ROOT, run_main
+from tests.conftest import ROOT, run_here, run_main
 
 TRAIN = ["--config", "cartpole", "--seed", "0", "--steps", "100000", "--set", "tensorboard=0",
          "checkpoint_every=150", "plot_every=5"]
@@ -41,7 +41,7 @@ def kill_trials(run_dir, trials, seed=0):
         process.send_signal(signal.SIGKILL)
         process.wait(timeout=30)
         if checkpoint.exists():
-            tested = run_main("--load", checkpoint, "--evaluate", "1", "--json")
+            tested = run_here("--load", checkpoint, "--evaluate", "1", "--json")
             assert tested.returncode == 0, tested.stderr[-2000:]
             step = int(re.search(r"step ([\d,]+)", tested.stdout).group(1).replace(",", ""))
             assert step >= last_step  # a kill never loses a checkpoint already written

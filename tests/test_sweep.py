@@ -12,7 +12,7 @@ from argparse import Namespace
 import numpy as np
 import pytest
 
-from tests.conftest import ROOT, run_main
+from tests.conftest import ROOT, run_here, run_main
 from tests.test_cli import assert_user_error
 
 TINY = ["learn_start=100", "final_eval_episodes=2", "checkpoint_every=500", "hidden_units=16",
@@ -62,8 +62,8 @@ CORES = len(os.sched_getaffinity(0))  # --cpus-per-trial CORES: one trial at a t
     (["--config", "cartpole", "--cpus-per-trial", "999", "--steps", "9"], "no trial would"),
 ])
 def test_bad_sweep_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, fragment):
-    result = run_main("sweep", *args, "--sweep-dir", tmp_path / "sweep", cwd=tmp_path) \
-        if not args[0] == "--resume" else run_main("sweep", *args, cwd=tmp_path)
+    result = run_here("sweep", *args, "--sweep-dir", tmp_path / "sweep", cwd=tmp_path) \
+        if not args[0] == "--resume" else run_here("sweep", *args, cwd=tmp_path)
     assert_user_error(result, fragment)
     assert list(tmp_path.iterdir()) == []
 
@@ -147,16 +147,16 @@ def test_a_two_configuration_sweep_writes_two_ordinary_runs_a_table_and_a_figure
                                            for p in trial.glob("*_best.h5"))
     assert (sweep_dir / "comparison.png").stat().st_size > 1000
     assert "learning_rate=2e-3" in result.stdout and "1/1" in result.stdout
-    tested = run_main("--load", trials[1] / "checkpoint.h5", "--evaluate", 1)  # an ordinary run
+    tested = run_here("--load", trials[1] / "checkpoint.h5", "--evaluate", 1)  # an ordinary run
     assert tested.returncode == 0 and "learning_rate" not in tested.stderr, tested.stderr
 
 
 def test_a_sweep_killed_after_its_first_trial_resumes_without_rerunning_it(tmp_path):
     sweep_dir = tmp_path / "sweep"
-    process = start_sweep(sweep_dir, "--grid", "max_steps=300,4000", "--set", *TINY,
+    process = start_sweep(sweep_dir, "--grid", "max_steps=300,1500", "--set", *TINY,
                           "--cpus-per-trial", CORES)
-    first, second = sweep_dir / "000_max_steps=300_seed=0", sweep_dir / "001_max_steps=4000_seed=0"
-    wait_for(second / "checkpoint.h5", process)  # at step 500 of 4,000: seconds from its end
+    first, second = sweep_dir / "000_max_steps=300_seed=0", sweep_dir / "001_max_steps=1500_seed=0"
+    wait_for(second / "checkpoint.h5", process)  # at step 500 of 1,500: seconds from its end
     process.send_signal(signal.SIGKILL)
     process.communicate()
     done = (first / "result.json").read_text(), (first / "result.json").stat().st_mtime_ns
@@ -170,16 +170,16 @@ def test_a_sweep_killed_after_its_first_trial_resumes_without_rerunning_it(tmp_p
     assert len(commands) == 1  # never rerun
     log = (second / "output.log").read_text()
     assert f"--load {(second / 'checkpoint.h5').resolve()}" in log and "resumed " in log
-    assert json.loads((second / "result.json").read_text())["summary"]["steps"] == 4000
+    assert json.loads((second / "result.json").read_text())["summary"]["steps"] == 1500
     attempts = json.loads((second / "attempts.json").read_text())
     assert len(attempts) == 2 and attempts[0]["exit"] is None and attempts[1]["exit"] == 0
 
 
 def test_ctrl_c_stops_a_sweep_its_running_trial_checkpoints_and_resume_finishes_it(tmp_path):
     sweep_dir = tmp_path / "sweep"
-    process = start_sweep(sweep_dir, "--grid", "max_steps=300,4000", "--set", *TINY,
+    process = start_sweep(sweep_dir, "--grid", "max_steps=300,1500", "--set", *TINY,
                           "--cpus-per-trial", CORES)
-    second = sweep_dir / "001_max_steps=4000_seed=0"
+    second = sweep_dir / "001_max_steps=1500_seed=0"
     wait_for(second / "checkpoint.h5", process)
     os.killpg(process.pid, signal.SIGINT)  # Ctrl-C: the whole foreground job
     out, err = process.communicate(timeout=120)

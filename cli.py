@@ -10,7 +10,6 @@ import contextlib
 import json
 import logging
 import os
-import signal
 import sys
 import tempfile
 import time
@@ -445,9 +444,7 @@ def plot_command(argv):
 def guarded(command, interrupted="stopped during start-up (interrupted); nothing was written"):
     """Run `command()`: a user mistake is one line on stderr and exit 2, a TrainingError exit 1,
     an interrupt that reaches here (before the stop flag takes signals over, or its second
-    one) a line saying which and exit 130. The signal handlers it found are put back, so a
-    caller in the same process (a notebook, a test) gets its own Ctrl-C back."""
-    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    one) a line saying which and exit 130."""
     try:
         return command()
     except UserError as error:
@@ -462,10 +459,6 @@ def guarded(command, interrupted="stopped during start-up (interrupted); nothing
     except TrainingError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
-    finally:
-        for sig, handler in handlers.items():
-            if handler is not None:  # None: set outside Python, cannot be put back
-                signal.signal(sig, handler)
 
 
 def main(argv=None, reports=None, prog="main.py", epilog=None, default_preset="thesis"):

@@ -16,26 +16,62 @@ def run_main(*args, cwd=None, timeout=120):
                           capture_output=True, text=True, cwd=cwd or ROOT, timeout=timeout)
 
 
-def run_here(*args, cwd=None, module="main"):
+def run_here(*args, cwd=None, module="main", timeout=300):
     """`python main.py ARGS` (module="car_racing": `python -m car_racing ARGS`) run inside
     this process, returned as `run_main` returns it: for commands that train nothing (the
-    refusals, --help, --show, plot), so that each does not pay a fresh interpreter's seconds
-    of TensorFlow import. The signal, import, crash and training tests keep fresh processes."""
+    refusals, --help, --show, plot) and the --evaluate / results checks after a run, so that
+    each does not pay a fresh interpreter's start-up (and, for a test, its seconds of
+    TensorFlow import). Never for a checkpoint with deterministic=1: TensorFlow's op
+    determinism cannot be turned off again. Warnings and log records land in its stderr as a
+    fresh process would print them; the signal handlers and the Keras dtype policy it changes
+    are put back. Signal, import, crash and training tests keep fresh processes."""
     import contextlib
+    import faulthandler
     import importlib
     import io
+    import logging
+    import signal
+    import warnings
     entry = importlib.import_module("main" if module == "main" else f"{module}.__main__")
     argv = list(map(str, args))
     out, err = io.StringIO(), io.StringIO()
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    policy = sys.modules["keras"].mixed_precision.global_policy().name \
+        if "keras" in sys.modules else "float32"
+    log = logging.StreamHandler(err)
+    log.setLevel(logging.WARNING)
+    logging.getLogger().addHandler(log)
     here = os.getcwd()
     os.chdir(cwd or ROOT)  # contextlib.chdir is Python 3.11's; 3.10 is supported
+    faulthandler.dump_traceback_later(timeout, exit=True)  # a hang ends the run, as a timeout
     try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = entry.main(argv)
-    except SystemExit as exit:  # what the fresh process would exit with
-        code = exit.code
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), \
+                warnings.catch_warnings(record=True) as caught:
+            warnings.resetwarnings()  # a fresh interpreter's filters, not pytest's
+            for category in (DeprecationWarning, PendingDeprecationWarning, ImportWarning,
+                             ResourceWarning):
+                warnings.simplefilter("ignore", category)
+            try:
+                code = entry.main(argv)
+            except SystemExit as leaving:  # what the fresh process would exit with
+                code = leaving.code
+        for warning in caught:
+            err.write(warnings.formatwarning(warning.message, warning.category,
+                                             warning.filename, warning.lineno))
+        if code is None:
+            code = 0
+        elif not isinstance(code, int):  # sys.exit("text"): printed, exit 1
+            err.write(f"{code}\n")
+            code = 1
     finally:
+        faulthandler.cancel_dump_traceback_later()
         os.chdir(here)
+        logging.getLogger().removeHandler(log)
+        for sig, handler in handlers.items():
+            if handler is not None:
+                signal.signal(sig, handler)
+        if "keras" in sys.modules:
+            sys.modules["keras"].mixed_precision.set_global_policy(policy)
     return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
 
 

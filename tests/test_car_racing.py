@@ -314,7 +314,14 @@ def test_the_car_settings_that_shape_its_network_are_fixed_on_load(car_run):
     (["plot", "/nonexistent", "--out", "x.png"], "give two or more run folders"),
 ])
 def test_car_user_errors(args, fragment):
-    result = run_here(*args, module="car_racing")
+    assert_car_user_error(run_here(*args, module="car_racing"), fragment)
+
+
+def test_a_car_refusal_from_a_fresh_process_is_one_line_and_exit_2():
+    assert_car_user_error(run_car("--set", "car_actions=7"), "choose one of 5, 12")
+
+
+def assert_car_user_error(result, fragment):
     assert result.returncode == 2, result.stdout + result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in result.stderr

@@ -4,7 +4,7 @@ TensorFlow build: the cartpole preset with seed 0 reaches 161.4 ± 32.7 over 10 
 after 15,000 steps here (twice in a row, identical), so 100 leaves a margin for other CPUs."""
 import json
 
-from tests.conftest import run_here, run_main
+from tests.conftest import run_main
 
 
 def test_cartpole_learns_with_a_fixed_seed(tmp_path):
@@ -12,6 +12,6 @@ def test_cartpole_learns_with_a_fixed_seed(tmp_path):
                        "--run-dir", tmp_path, "--set", "tensorboard=0", "deterministic=1",
                        timeout=300)
     assert trained.returncode == 0, trained.stderr[-2000:]
-    tested = run_here("--load", tmp_path / "checkpoint.h5", "--evaluate", "10", "--json")
+    tested = run_main("--load", tmp_path / "checkpoint.h5", "--evaluate", "10", "--json")
     result = json.loads(tested.stdout.strip().splitlines()[-1])
     assert result["complete"] and result["mean"] >= 100, result

@@ -153,10 +153,10 @@ def test_a_two_configuration_sweep_writes_two_ordinary_runs_a_table_and_a_figure
 
 def test_a_sweep_killed_after_its_first_trial_resumes_without_rerunning_it(tmp_path):
     sweep_dir = tmp_path / "sweep"
-    process = start_sweep(sweep_dir, "--grid", "max_steps=300,1500", "--set", *TINY,
+    process = start_sweep(sweep_dir, "--grid", "max_steps=300,4000", "--set", *TINY,
                           "--cpus-per-trial", CORES)
-    first, second = sweep_dir / "000_max_steps=300_seed=0", sweep_dir / "001_max_steps=1500_seed=0"
-    wait_for(second / "checkpoint.h5", process)  # at step 500 of 1,500: seconds from its end
+    first, second = sweep_dir / "000_max_steps=300_seed=0", sweep_dir / "001_max_steps=4000_seed=0"
+    wait_for(second / "checkpoint.h5", process)  # at step 500 of 4,000: seconds from its end
     process.send_signal(signal.SIGKILL)
     process.communicate()
     done = (first / "result.json").read_text(), (first / "result.json").stat().st_mtime_ns
@@ -170,16 +170,16 @@ def test_a_sweep_killed_after_its_first_trial_resumes_without_rerunning_it(tmp_p
     assert len(commands) == 1  # never rerun
     log = (second / "output.log").read_text()
     assert f"--load {(second / 'checkpoint.h5').resolve()}" in log and "resumed " in log
-    assert json.loads((second / "result.json").read_text())["summary"]["steps"] == 1500
+    assert json.loads((second / "result.json").read_text())["summary"]["steps"] == 4000
     attempts = json.loads((second / "attempts.json").read_text())
     assert len(attempts) == 2 and attempts[0]["exit"] is None and attempts[1]["exit"] == 0
 
 
 def test_ctrl_c_stops_a_sweep_its_running_trial_checkpoints_and_resume_finishes_it(tmp_path):
     sweep_dir = tmp_path / "sweep"
-    process = start_sweep(sweep_dir, "--grid", "max_steps=300,1500", "--set", *TINY,
+    process = start_sweep(sweep_dir, "--grid", "max_steps=300,4000", "--set", *TINY,
                           "--cpus-per-trial", CORES)
-    second = sweep_dir / "001_max_steps=1500_seed=0"
+    second = sweep_dir / "001_max_steps=4000_seed=0"
     wait_for(second / "checkpoint.h5", process)
     os.killpg(process.pid, signal.SIGINT)  # Ctrl-C: the whole foreground job
     out, err = process.communicate(timeout=120)

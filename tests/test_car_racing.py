@@ -14,6 +14,7 @@ from car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, SkipPe
 from car_racing.processimage import BAR_ROWS, LUMA, grass_mask, processimage
 from car_racing.settings import FAST, PRESET as CAR
 from tests.conftest import ROOT, run_here, training_parts
+from tests.test_cli import assert_user_error
 
 
 def run_car(*args, timeout=240):
@@ -314,17 +315,11 @@ def test_the_car_settings_that_shape_its_network_are_fixed_on_load(car_run):
     (["plot", "/nonexistent", "--out", "x.png"], "give two or more run folders"),
 ])
 def test_car_user_errors(args, fragment):
-    assert_car_user_error(run_here(*args, module="car_racing"), fragment)
+    assert_user_error(run_here(*args, module="car_racing"), fragment)
 
 
 def test_a_car_refusal_from_a_fresh_process_is_one_line_and_exit_2():
-    assert_car_user_error(run_car("--set", "car_actions=7"), "choose one of 5, 12")
-
-
-def assert_car_user_error(result, fragment):
-    assert result.returncode == 2, result.stdout + result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in result.stderr
+    assert_user_error(run_car("--set", "car_actions=7"), "choose one of 5, 12")
 
 
 def test_best_by_avg100_keeps_best_h5_instead_of_the_evaluations_best():

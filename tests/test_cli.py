@@ -1,5 +1,6 @@
 """The command line, run as a user runs it: real envs, real files, fresh processes (the
-refusals, which end before anything trains, inside this one: `run_here`)."""
+commands that train nothing and the --evaluate checks after a run inside this one:
+`run_here`)."""
 import csv
 import json
 import time

@@ -95,7 +95,13 @@ def class_summary(scores, laps):
     return summary
 
 
-def main(argv):
+def main(argv=None):
+    """The command line; a user error is one line and exit 2."""
+    import cli
+    return cli.guarded(lambda: play_test(sys.argv[1:] if argv is None else argv))
+
+
+def play_test(argv):
     import cli
     import evaluation
     from errors import UserError
@@ -134,5 +140,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    import cli
-    sys.exit(cli.guarded(lambda: main(sys.argv[1:])))
+    sys.exit(main())

@@ -16,15 +16,19 @@ def run_main(*args, cwd=None, timeout=120):
                           capture_output=True, text=True, cwd=cwd or ROOT, timeout=timeout)
 
 
+ENTRIES = {"main": "main", "car_racing": "car_racing.__main__"}
+
+
 def run_here(*args, cwd=None, module="main", timeout=300):
-    """`python main.py ARGS` (module="car_racing": `python -m car_racing ARGS`) run inside
-    this process, returned as `run_main` returns it: for commands that train nothing (the
-    refusals, --help, --show, plot) and the --evaluate / results checks after a run, so that
-    each does not pay a fresh interpreter's start-up (and, for a test, its seconds of
-    TensorFlow import). Never for a checkpoint with deterministic=1: TensorFlow's op
-    determinism cannot be turned off again. Warnings and log records land in its stderr as a
-    fresh process would print them; the signal handlers and the Keras dtype policy it changes
-    are put back. Signal, import, crash and training tests keep fresh processes."""
+    """`python main.py ARGS` (module="car_racing": `python -m car_racing ARGS`; or a script's
+    module whose main(argv) is its command line, e.g. "bench.car_racing_laps") run inside
+    this process, returned as `run_main` returns it, so that a command does not pay a fresh
+    interpreter's start-up (about 15 s here with TensorFlow's import; a short training run
+    in-process takes a tenth of that). Never for deterministic=1: TensorFlow's op determinism
+    cannot be turned off again. Warnings and log records land in its stderr as a fresh process
+    would print them (TensorFlow's own C++ log goes to the real stderr, so a check that it
+    stays quiet needs a fresh process); the signal handlers and the Keras dtype policy it
+    changes are put back. Tests of signals, kills, imports and start-up keep fresh processes."""
     import contextlib
     import faulthandler
     import importlib
@@ -32,7 +36,7 @@ def run_here(*args, cwd=None, module="main", timeout=300):
     import logging
     import signal
     import warnings
-    entry = importlib.import_module("main" if module == "main" else f"{module}.__main__")
+    entry = importlib.import_module(ENTRIES.get(module, module))
     argv = list(map(str, args))
     out, err = io.StringIO(), io.StringIO()
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from conftest import run_here, run_main
+from conftest import run_here
 from config import apply_overrides, preset
 from environment import make_gym_env
 from errors import UserError
@@ -109,7 +109,7 @@ def test_the_preset_trains_on_another_game_and_its_tests_state_their_protocol(tm
     run_dir = tmp_path / "breakout"
     small = ["memory_size=3000", "learn_start=200", "max_steps=400", "final_eval_episodes=1",
              "batch_size=8", "tensorboard=0", "watchdog_steps=200"]
-    result = run_main("--env", "ALE/Breakout-v5", "--config", "atari100k", "--seed", "1",
+    result = run_here("--env", "ALE/Breakout-v5", "--config", "atari100k", "--seed", "1",
                       "--run-dir", run_dir, "--json", "--set", *small, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "final test protocol: 1 episode, epsilon 0.001, whole games" in result.stdout

@@ -199,8 +199,9 @@ def test_a_learn_penalty_reaches_its_lane_through_a_vector_env():
 @pytest.fixture(scope="module")
 def car_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("car")
-    result = run_car("--steps", "300", "--seed", "0", "--run-dir", run_dir, "--json", "--set",
-                     "memory_size=2000", "learn_start=100", "eval_every=0", "plot_every=0")
+    result = run_here("--steps", "300", "--seed", "0", "--run-dir", run_dir, "--json", "--set",
+                      "memory_size=2000", "learn_start=100", "eval_every=0", "plot_every=0",
+                      module="car_racing")
     assert result.returncode == 0, result.stderr[-3000:]
     return run_dir, result
 
@@ -273,7 +274,8 @@ def test_results_and_resume(car_run, tmp_path):
     assert f"median {np.median(summary['scores']):.1f}" in result.stdout
     for name in ("test_scores.png", "test_histogram.png", "test_scores.csv"):
         assert (tmp_path / name).stat().st_size > 0
-    resumed = run_car("--load", run_dir / "checkpoint.h5", "--steps", "40", "--json")
+    resumed = run_here("--load", run_dir / "checkpoint.h5", "--steps", "40", "--json",
+                       module="car_racing")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "replay memory restored" in resumed.stdout
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 340
@@ -372,10 +374,10 @@ def test_the_fast_preset_keeps_the_report_and_changes_only_its_levers():
 
 def test_the_fast_preset_trains_resumes_and_keeps_its_best_by_evaluation(tmp_path):
     run_dir = tmp_path / "fast"
-    small = ("memory_size=2000", "learn_start=100", "eval_every=150", "eval_episodes=1",
+    small = ("memory_size=2000", "learn_start=100", "eval_every=300", "eval_episodes=1",
              "plot_every=0")
-    result = run_car("--config", "car_racing_fast", "--steps", "300", "--seed", "0",
-                     "--run-dir", run_dir, "--json", "--set", *small)
+    result = run_here("--config", "car_racing_fast", "--steps", "300", "--seed", "0",
+                      "--run-dir", run_dir, "--json", "--set", *small, module="car_racing")
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads(result.stdout.strip().splitlines()[-1])
     assert summary["steps"] == 300 and summary["training_count"] > 0
@@ -385,7 +387,8 @@ def test_the_fast_preset_trains_resumes_and_keeps_its_best_by_evaluation(tmp_pat
     model = keras.models.load_model(run_dir / "checkpoint.h5", compile=False)
     names = [layer.name for layer in model.layers]
     assert "conv1" in names and {"value", "advantage"} <= set(names), names
-    resumed = run_car("--load", run_dir / "checkpoint.h5", "--steps", "40", "--json")
+    resumed = run_here("--load", run_dir / "checkpoint.h5", "--steps", "40", "--json",
+                       module="car_racing")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 340
 
@@ -394,15 +397,11 @@ def test_the_lap_bench_plays_the_tests_own_episodes(car_run, tmp_path):
     checkpoint = car_run[0] / "checkpoint.h5"
     test = run_here("results", "--load", checkpoint, "--episodes", "2", "--out", tmp_path,
                     "--json", module="car_racing")
-    laps = subprocess.run([sys.executable, "bench/car_racing_laps.py", "--load", checkpoint,
-                           "--episodes", "2"], capture_output=True, text=True, cwd=ROOT,
-                          timeout=240)
+    laps = run_here("--load", checkpoint, "--episodes", "2", module="bench.car_racing_laps")
     assert test.returncode == 0 and laps.returncode == 0, laps.stderr[-3000:]
     summary = json.loads(laps.stdout.strip().splitlines()[-1])
     assert summary["scores"] == json.loads(test.stdout.strip().splitlines()[-1])["scores"]
     assert sum(row["episodes"] for row in summary["classes"].values()) == 2
-    wrong = subprocess.run([sys.executable, "bench/car_racing_laps.py", "--load", checkpoint,
-                            "--episodes", "2", "--trace", "3"], capture_output=True,
-                           text=True, cwd=ROOT, timeout=240)
-    assert wrong.returncode == 2 and wrong.stderr.startswith("error: --trace [3]")
-    assert "Traceback" not in wrong.stderr
+    wrong = run_here("--load", checkpoint, "--episodes", "2", "--trace", "3",
+                     module="bench.car_racing_laps")
+    assert_user_error(wrong, "error: --trace [3]")

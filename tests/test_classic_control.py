@@ -4,11 +4,11 @@ import json
 import numpy as np
 import pytest
 
-from tests.conftest import run_here, run_main
+from tests.conftest import run_here
 
 
 def test_mountain_car_checkpoint_maps_raw_observations_in_plain_keras(tmp_path):
-    trained = run_main("--config", "mountain_car", "--steps", "300", "--seed", "0",
+    trained = run_here("--config", "mountain_car", "--steps", "300", "--seed", "0",
                        "--run-dir", tmp_path, "--set", "learn_start=128", "eval_every=0",
                        "--json")
     assert trained.returncode == 0, trained.stderr[-2000:]
@@ -41,7 +41,7 @@ def test_mellowmax_and_double_dqn_are_refused_together(tmp_path):
 
 
 def test_max_steps_ends_the_run_with_a_final_test_on_the_best_weights(tmp_path):
-    trained = run_main("--config", "cartpole_zoo", "--seed", "0", "--run-dir", tmp_path,
+    trained = run_here("--config", "cartpole_zoo", "--seed", "0", "--run-dir", tmp_path,
                        "--set", "max_steps=600", "learn_start=256", "eval_every=300",
                        "eval_episodes=2", "final_eval_episodes=3", "--json")
     assert trained.returncode == 0, trained.stderr[-2000:]

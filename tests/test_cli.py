@@ -1,6 +1,6 @@
-"""The command line, run as a user runs it: real envs, real files, fresh processes (the
-commands that train nothing and the --evaluate checks after a run inside this one:
-`run_here`)."""
+"""The command line, run as a user runs it: real envs, real files. Most commands run inside
+this process (`run_here`); fresh processes where the process is what is tested (signals,
+start-up, a stderr free of TensorFlow's log, a refusal from each stage)."""
 import csv
 import json
 import time
@@ -103,7 +103,7 @@ def test_cartpole_smoke_writes_checkpoint_log_and_plots(cartpole_run):
 def test_resume_continues_counters_epsilon_and_log(cartpole_run):
     run_dir, first = cartpole_run
     before = json.loads(first.stdout.strip().splitlines()[-1])
-    result = run_main("--load", run_dir / "checkpoint.h5", "--steps", "500", "--json")
+    result = run_here("--load", run_dir / "checkpoint.h5", "--steps", "500", "--json")
     assert result.returncode == 0, result.stderr[-2000:]
     assert "replay memory restored: 1,500 transitions" in result.stdout
     after = json.loads(result.stdout.strip().splitlines()[-1])
@@ -140,14 +140,14 @@ def test_checkpoint_of_another_env_is_refused(cartpole_run):
 
 
 def test_ms_pacman_smoke_and_resume(tmp_path):
-    result = run_main("--steps", "300", "--seed", "1", "--run-dir", tmp_path,
+    result = run_here("--steps", "300", "--seed", "1", "--run-dir", tmp_path,
                       "--set", "learn_start=100", "checkpoint_every=200")
     assert result.returncode == 0, result.stderr[-2000:]
     assert "using ALE/MsPacman-v5 with frameskip=4, repeat_action_probability=0" in result.stdout
     assert "replay memory: 1,024 transitions" in result.stdout
     for name in ("checkpoint.h5", "preprocessed.png", "log.csv"):
         assert (tmp_path / name).exists(), name
-    resumed = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "100", "--json")
+    resumed = run_here("--load", tmp_path / "checkpoint.h5", "--steps", "100", "--json")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 400
 
@@ -228,7 +228,7 @@ def test_a_network_keras_refuses_is_one_line_naming_the_settings():
 
 def test_learning_starts_once_the_memory_is_full_when_learn_start_equals_its_size(tmp_path):
     # episode ends take slots too: 64 slots never hold 64 transitions
-    result = run_main("--config", "cartpole", "--steps", "100", "--seed", "0", "--run-dir",
+    result = run_here("--config", "cartpole", "--steps", "100", "--seed", "0", "--run-dir",
                       tmp_path, "--set", "memory_size=64", "learn_start=64", "batch_size=8",
                       "tensorboard=0", "--json")
     assert result.returncode == 0, result.stderr[-2000:]
@@ -253,7 +253,7 @@ def test_the_same_value_of_a_fixed_setting_is_accepted_on_load(cartpole_run):
 
 def test_training_from_a_best_file_never_overwrites_the_run(tmp_path):
     run_dir = tmp_path / "run"
-    trained = run_main("--config", "cartpole", "--steps", "600", "--seed", "0", "--run-dir",
+    trained = run_here("--config", "cartpole", "--steps", "600", "--seed", "0", "--run-dir",
                        run_dir, "--set", "tensorboard=0", "eval_every=300", "eval_episodes=2",
                        "learn_start=100")
     assert trained.returncode == 0, trained.stderr[-2000:]
@@ -273,7 +273,7 @@ def test_training_from_a_best_file_never_overwrites_the_run(tmp_path):
                       "already holds a run", best.name)
     # going on from the best weights in a new folder is allowed
     branch = tmp_path / "branch"
-    result = run_main("--load", best, "--steps", "100", "--run-dir", branch, "--json")
+    result = run_here("--load", best, "--steps", "100", "--run-dir", branch, "--json")
     assert result.returncode == 0, result.stderr[-2000:]
     summary = json.loads(result.stdout.strip().splitlines()[-1])
     assert summary["checkpoint"] == str(branch / "checkpoint.h5")
@@ -328,7 +328,7 @@ def test_ctrl_c_during_start_up_says_what_happened(tmp_path):
 
 
 def test_nature_preset_builds_and_steps(tmp_path):
-    result = run_main("--config", "nature", "--steps", "150", "--seed", "0", "--run-dir",
+    result = run_here("--config", "nature", "--steps", "150", "--seed", "0", "--run-dir",
                       tmp_path, "--set", "memory_size=2000", "learn_start=100", "--json")
     assert result.returncode == 0, result.stderr[-2000:]
     summary = json.loads(result.stdout.strip().splitlines()[-1])
@@ -341,7 +341,7 @@ def test_nature_preset_builds_and_steps(tmp_path):
 
 def test_video_records_every_evaluation_and_final_test_episode(tmp_path):
     imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")  # CI installs the video extra
-    result = run_main("--config", "cartpole", "--steps", "200", "--seed", "0", "--run-dir",
+    result = run_here("--config", "cartpole", "--steps", "200", "--seed", "0", "--run-dir",
                       tmp_path, "--video", "--json", "--set", "tensorboard=0", "eval_every=100",
                       "eval_episodes=2", "final_eval_episodes=2", "learn_start=50", "video_every=0",
                       timeout=300)
@@ -398,7 +398,7 @@ def training_videos(run_dir):
 def test_video_records_every_nth_training_game_named_by_its_episode(tmp_path):
     pytest.importorskip("imageio_ffmpeg")  # CI installs the video extra
     common = ["--video", "--json", "--set", "tensorboard=0", "video_every=3", "learn_start=50"]
-    first = run_main("--config", "cartpole", "--steps", "250", "--seed", "0", "--run-dir",
+    first = run_here("--config", "cartpole", "--steps", "250", "--seed", "0", "--run-dir",
                      tmp_path, *common, timeout=300)
     assert first.returncode == 0, first.stderr[-2000:]
     done = json.loads(first.stdout.strip().splitlines()[-1])["episodes"]
@@ -407,7 +407,7 @@ def test_video_records_every_nth_training_game_named_by_its_episode(tmp_path):
     assert all(files[n] == steps[n] + 1 for n in files)  # the reset frame, then one per step
     # a resumed run numbers on from the run's games, here recording every one; the game it
     # resumes mid-way (number done + 1) is not recorded, as its video would start mid-game
-    resumed = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "250", *common,
+    resumed = run_here("--load", tmp_path / "checkpoint.h5", "--steps", "250", *common,
                        "video_every=1", timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert "resumed the game in progress" in resumed.stdout
@@ -419,7 +419,7 @@ def test_video_records_every_nth_training_game_named_by_its_episode(tmp_path):
     # every k-th game counts the run's games, not this invocation's: with total not a
     # multiple of k, game total + 1 is not due and the first recorded one is the next due
     k = next(k for k in range(2, 8) if total % k)
-    again = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "150", *common,
+    again = run_here("--load", tmp_path / "checkpoint.h5", "--steps", "150", *common,
                      f"video_every={k}", "--json", timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]
     last = json.loads(again.stdout.strip().splitlines()[-1])["episodes"]
@@ -432,7 +432,7 @@ def test_video_records_every_nth_training_game_named_by_its_episode(tmp_path):
 
 def test_video_of_parallel_envs_records_the_first_envs_games_by_their_episode(tmp_path):
     pytest.importorskip("imageio_ffmpeg")
-    result = run_main("--config", "cartpole", "--steps", "300", "--seed", "0", "--run-dir",
+    result = run_here("--config", "cartpole", "--steps", "300", "--seed", "0", "--run-dir",
                       tmp_path, "--video", "--set", "tensorboard=0", "video_every=2",
                       "num_envs=2", "learn_start=50", timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
@@ -443,12 +443,12 @@ def test_video_of_parallel_envs_records_the_first_envs_games_by_their_episode(tm
 
 
 def test_resume_with_two_envs_continues_counters_replay_and_log(tmp_path):
-    first = run_main("--config", "cartpole", "--steps", "300", "--seed", "0", "--run-dir",
+    first = run_here("--config", "cartpole", "--steps", "300", "--seed", "0", "--run-dir",
                      tmp_path, "--json", "--set", "num_envs=2", "tensorboard=0",
                      "learn_start=100", timeout=180)
     assert first.returncode == 0, first.stderr[-2000:]
     before = json.loads(first.stdout.strip().splitlines()[-1])
-    resumed = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "200", "--json",
+    resumed = run_here("--load", tmp_path / "checkpoint.h5", "--steps", "200", "--json",
                        timeout=180)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     after = json.loads(resumed.stdout.strip().splitlines()[-1])
@@ -463,7 +463,7 @@ def test_resume_with_two_envs_continues_counters_replay_and_log(tmp_path):
 
 def test_a_final_test_on_the_thesis_alias_id_ends_cleanly(tmp_path):
     # MsPacmanDeterministic-v4 is an alias: the threshold lookup must use the id it maps to
-    result = run_main("--steps", "100", "--seed", "0", "--run-dir", tmp_path, "--json", "--set",
+    result = run_here("--steps", "100", "--seed", "0", "--run-dir", tmp_path, "--json", "--set",
                       "eval_every=0", "final_eval_episodes=1", "learn_start=100", "plot_every=0",
                       timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]

@@ -2,6 +2,8 @@
 probabilities and importance-sampling weights on small hand-computed cases, the weights in
 the loss, and a stopped and resumed run that equals the uninterrupted one."""
 import json
+import sys
+from subprocess import DEVNULL, Popen
 
 import numpy as np
 import pytest
@@ -12,7 +14,7 @@ from config import UserError, preset
 from network import DeepQNetwork
 from replay_memory import PrioritizedReplayMemory
 from sum_tree import SumTree
-from tests.conftest import run_main
+from tests.conftest import ROOT, run_main
 
 
 def test_the_sum_tree_sums_and_finds_the_leaf_of_each_mass():
@@ -205,9 +207,12 @@ RUN = ["--config", "cartpole", "--seed", "0", "--set", "tensorboard=0", "determi
 
 def test_a_stopped_and_resumed_prioritized_run_equals_the_uninterrupted_one(tmp_path):
     whole, parts = tmp_path / "whole", tmp_path / "parts"
-    assert run_main(*RUN, "--run-dir", whole).returncode == 0
-    first = run_main(*RUN, "--run-dir", parts, "--steps", "300")
-    assert first.returncode == 0, first.stderr[-2000:]
+    # the uninterrupted run beside the first part: independent, and equal under op determinism
+    runs = [(Popen([sys.executable, str(ROOT / "main.py"), *RUN, "--run-dir", str(path), *steps],
+                   stdout=DEVNULL, stderr=open(tmp_path / f"{path.name}.err", "w")), path)
+            for path, steps in ((whole, []), (parts, ["--steps", "300"]))]
+    for run, path in runs:
+        assert run.wait(timeout=300) == 0, (tmp_path / f"{path.name}.err").read_text()[-2000:]
     resumed = run_main("--load", parts / "checkpoint.h5", "--json")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 600

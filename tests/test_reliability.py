@@ -9,7 +9,7 @@ import sys
 import time
 
 import checkpoint
-from tests.conftest import ROOT, run_here, run_main
+from tests.conftest import ROOT, run_here
 
 TRAIN = ["--config", "cartpole", "--seed", "0", "--steps", "100000", "--set", "tensorboard=0",
          "checkpoint_every=150", "plot_every=5"]
@@ -51,7 +51,7 @@ def kill_trials(run_dir, trials, seed=0):
 
 def test_sigkill_at_random_moments_leaves_a_loadable_checkpoint(tmp_path):
     assert kill_trials(tmp_path, trials=3) >= 2
-    resumed = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "50", "--json")
+    resumed = run_here("--load", tmp_path / "checkpoint.h5", "--steps", "50", "--json")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
 
 
@@ -113,11 +113,11 @@ def test_sigterm_during_a_plot_finishes_it_then_checkpoints_and_exits_0(tmp_path
 
 
 def test_a_non_finite_loss_stops_with_exit_1_and_keeps_the_checkpoint(tmp_path):
-    trained = run_main("--config", "cartpole", "--seed", "0", "--steps", "300", "--run-dir",
+    trained = run_here("--config", "cartpole", "--seed", "0", "--steps", "300", "--run-dir",
                        tmp_path, "--set", "tensorboard=0", "learn_start=100")
     assert trained.returncode == 0, trained.stderr[-2000:]
     saved = (tmp_path / "checkpoint.h5").read_bytes()
-    exploded = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "300",
+    exploded = run_here("--load", tmp_path / "checkpoint.h5", "--steps", "300",
                         "--set", "learning_rate=1e30")
     assert exploded.returncode == 1
     message = exploded.stderr.strip().splitlines()

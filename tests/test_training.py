@@ -8,7 +8,7 @@ import callbacks
 import evaluation
 import training
 from config import preset
-from tests.conftest import run_main, training_parts
+from tests.conftest import run_here, training_parts
 
 
 class Stopped:
@@ -168,7 +168,7 @@ def event_scalars(run_dir):
 
 
 def test_tensorboard_holds_the_scalars_the_readme_lists(tmp_path):
-    result = run_main("--config", "cartpole", "--steps", "600", "--seed", "0", "--run-dir",
+    result = run_here("--config", "cartpole", "--steps", "600", "--seed", "0", "--run-dir",
                       tmp_path, "--set", "tensorboard=1", "eval_every=300", "eval_episodes=2",
                       "learn_start=100")
     assert result.returncode == 0, result.stderr[-2000:]

@@ -96,7 +96,7 @@ def class_summary(scores, laps):
 
 
 def main(argv=None):
-    """The command line; a user error is one line and exit 2."""
+    """The command line, under cli.guarded as main.py's is (a UserError: one line, exit 2)."""
     import cli
     return cli.guarded(lambda: play_test(sys.argv[1:] if argv is None else argv))
 
@@ -123,9 +123,11 @@ def play_test(argv):
     report, config, meta = cli.resolve_config(args, REPORTS, "car_racing")
     env, pipeline = report.make_env(config, for_eval=True)
     env = LapRecord(env, mine.trace, action_table(config.car_actions))
-    agent = cli.prepared_agent(args, report, config, meta, env, pipeline, training=False)
-    result = evaluation.evaluate(agent, env, pipeline, mine.episodes, seed=config.seed + 1)
-    env.close()
+    try:
+        agent = cli.prepared_agent(args, report, config, meta, env, pipeline, training=False)
+        result = evaluation.evaluate(agent, env, pipeline, mine.episodes, seed=config.seed + 1)
+    finally:
+        env.close()
     scores = np.asarray(result["scores"])
     summary = class_summary(scores, env.laps)
     print(f"{len(scores)} test episodes of {mine.load}: {scores.mean():.1f} ± {scores.std():.1f}")

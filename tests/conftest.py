@@ -1,3 +1,4 @@
+import contextlib
 import os
 import subprocess
 import sys
@@ -26,9 +27,12 @@ def run_here(*args, cwd=None, module="main", timeout=300):
     interpreter's start-up (about 15 s here with TensorFlow's import; a short training run
     in-process takes a tenth of that). Never for deterministic=1: TensorFlow's op determinism
     cannot be turned off again. Warnings and log records land in its stderr as a fresh process
-    would print them (TensorFlow's own C++ log goes to the real stderr, so a check that it
-    stays quiet needs a fresh process); the signal handlers and the Keras dtype policy it
-    changes are put back. Tests of signals, kills, imports and start-up keep fresh processes."""
+    would print them (what TensorFlow's C++ code, env workers and ffmpeg write goes to the real
+    stderr, so a check that stderr holds one line, or no TensorFlow log, needs a fresh
+    process); the signal handlers and the Keras dtype policy it changes are put back. A run
+    past `timeout` dumps every thread's traceback and ends the test session (a fresh
+    process's timeout fails only its test). Tests of signals, kills, imports and start-up
+    keep fresh processes."""
     import contextlib
     import faulthandler
     import importlib
@@ -76,6 +80,10 @@ def run_here(*args, cwd=None, module="main", timeout=300):
                 signal.signal(sig, handler)
         if "keras" in sys.modules:
             sys.modules["keras"].mixed_precision.set_global_policy(policy)
+    if "tensorflow" in sys.modules:  # op determinism cannot be turned off again
+        from tensorflow.python.framework import config as tf_config
+        assert not tf_config.is_op_determinism_enabled(), \
+            f"op determinism is on after run_here{tuple(argv)}: deterministic=1 needs run_main"
     return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
 
 
@@ -126,6 +134,21 @@ def trained_agent(config, steps=40):
             agent.learn()
         state = nxt
     return agent
+
+
+@contextlib.contextmanager
+def started(args, log):
+    """`python main.py ARGS` started beside the test, its stderr written to `log`; killed on
+    the way out if it is still running (a failed test leaves nothing behind)."""
+    with open(log, "w") as err:
+        process = subprocess.Popen([sys.executable, str(ROOT / "main.py"), *map(str, args)],
+                                   stdout=subprocess.DEVNULL, stderr=err, cwd=ROOT)
+        try:
+            yield process
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
 
 
 class Running:

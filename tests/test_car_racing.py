@@ -374,7 +374,7 @@ def test_the_fast_preset_keeps_the_report_and_changes_only_its_levers():
 
 def test_the_fast_preset_trains_resumes_and_keeps_its_best_by_evaluation(tmp_path):
     run_dir = tmp_path / "fast"
-    small = ("memory_size=2000", "learn_start=100", "eval_every=300", "eval_episodes=1",
+    small = ("memory_size=2000", "learn_start=100", "eval_every=150", "eval_episodes=1",
              "plot_every=0")
     result = run_here("--config", "car_racing_fast", "--steps", "300", "--seed", "0",
                       "--run-dir", run_dir, "--json", "--set", *small, module="car_racing")
@@ -402,6 +402,7 @@ def test_the_lap_bench_plays_the_tests_own_episodes(car_run, tmp_path):
     summary = json.loads(laps.stdout.strip().splitlines()[-1])
     assert summary["scores"] == json.loads(test.stdout.strip().splitlines()[-1])["scores"]
     assert sum(row["episodes"] for row in summary["classes"].values()) == 2
-    wrong = run_here("--load", checkpoint, "--episodes", "2", "--trace", "3",
-                     module="bench.car_racing_laps")
+    wrong = subprocess.run([sys.executable, "bench/car_racing_laps.py", "--load", checkpoint,
+                            "--episodes", "2", "--trace", "3"], capture_output=True,
+                           text=True, cwd=ROOT, timeout=240)  # the script, as the README runs it
     assert_user_error(wrong, "error: --trace [3]")

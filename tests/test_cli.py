@@ -443,9 +443,10 @@ def test_video_of_parallel_envs_records_the_first_envs_games_by_their_episode(tm
 
 
 def test_resume_with_two_envs_continues_counters_replay_and_log(tmp_path):
-    first = run_here("--config", "cartpole", "--steps", "300", "--seed", "0", "--run-dir",
+    # a fresh process: that it ends, exit 0, after its env workers and learner thread is tested
+    first = run_main("--config", "cartpole", "--steps", "300", "--seed", "0", "--run-dir",
                      tmp_path, "--json", "--set", "num_envs=2", "tensorboard=0",
-                     "learn_start=100", timeout=180)
+                     "learn_start=100", "learner_thread=1", timeout=180)
     assert first.returncode == 0, first.stderr[-2000:]
     before = json.loads(first.stdout.strip().splitlines()[-1])
     resumed = run_here("--load", tmp_path / "checkpoint.h5", "--steps", "200", "--json",

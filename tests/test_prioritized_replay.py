@@ -2,8 +2,6 @@
 probabilities and importance-sampling weights on small hand-computed cases, the weights in
 the loss, and a stopped and resumed run that equals the uninterrupted one."""
 import json
-import sys
-from subprocess import DEVNULL, Popen
 
 import numpy as np
 import pytest
@@ -14,7 +12,7 @@ from config import UserError, preset
 from network import DeepQNetwork
 from replay_memory import PrioritizedReplayMemory
 from sum_tree import SumTree
-from tests.conftest import ROOT, run_main
+from tests.conftest import run_main, started
 
 
 def test_the_sum_tree_sums_and_finds_the_leaf_of_each_mass():
@@ -208,11 +206,10 @@ RUN = ["--config", "cartpole", "--seed", "0", "--set", "tensorboard=0", "determi
 def test_a_stopped_and_resumed_prioritized_run_equals_the_uninterrupted_one(tmp_path):
     whole, parts = tmp_path / "whole", tmp_path / "parts"
     # the uninterrupted run beside the first part: independent, and equal under op determinism
-    runs = [(Popen([sys.executable, str(ROOT / "main.py"), *RUN, "--run-dir", str(path), *steps],
-                   stdout=DEVNULL, stderr=open(tmp_path / f"{path.name}.err", "w")), path)
-            for path, steps in ((whole, []), (parts, ["--steps", "300"]))]
-    for run, path in runs:
-        assert run.wait(timeout=300) == 0, (tmp_path / f"{path.name}.err").read_text()[-2000:]
+    with started([*RUN, "--run-dir", whole], tmp_path / "whole.err") as uninterrupted, \
+            started([*RUN, "--run-dir", parts, "--steps", 300], tmp_path / "parts.err") as first:
+        for run, name in ((uninterrupted, "whole"), (first, "parts")):
+            assert run.wait(timeout=300) == 0, (tmp_path / f"{name}.err").read_text()[-2000:]
     resumed = run_main("--load", parts / "checkpoint.h5", "--json")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["steps"] == 600

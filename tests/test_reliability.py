@@ -9,7 +9,7 @@ import sys
 import time
 
 import checkpoint
-from tests.conftest import ROOT, run_here
+from tests.conftest import ROOT, run_here, run_main
 
 TRAIN = ["--config", "cartpole", "--seed", "0", "--steps", "100000", "--set", "tensorboard=0",
          "checkpoint_every=150", "plot_every=5"]
@@ -117,7 +117,7 @@ def test_a_non_finite_loss_stops_with_exit_1_and_keeps_the_checkpoint(tmp_path):
                        tmp_path, "--set", "tensorboard=0", "learn_start=100")
     assert trained.returncode == 0, trained.stderr[-2000:]
     saved = (tmp_path / "checkpoint.h5").read_bytes()
-    exploded = run_here("--load", tmp_path / "checkpoint.h5", "--steps", "300",
+    exploded = run_main("--load", tmp_path / "checkpoint.h5", "--steps", "300",  # whole stderr
                         "--set", "learning_rate=1e30")
     assert exploded.returncode == 1
     message = exploded.stderr.strip().splitlines()

@@ -12,7 +12,7 @@ import environment
 import plotting
 import resume
 from config import preset
-from tests.conftest import ROOT, run_main
+from tests.conftest import ROOT, run_main, started
 
 
 @pytest.mark.parametrize("name", ["cartpole", "thesis"])
@@ -51,20 +51,18 @@ def log_without_times(run_dir):
 def test_stopped_inside_an_evaluation_and_resumed_equals_uninterrupted(tmp_path):
     whole, parts = tmp_path / "whole", tmp_path / "parts"
     # the uninterrupted run beside the one to stop: independent, and equal under op determinism
-    uninterrupted = subprocess.Popen(
-        [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
-         "--run-dir", str(whole), *RESUMABLE], stdout=subprocess.DEVNULL,
-        stderr=open(tmp_path / "whole.err", "w"))
-    process = subprocess.Popen(
-        [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
-         "--run-dir", str(parts), *RESUMABLE], stdout=subprocess.PIPE, text=True)
-    for line in process.stdout:
-        if line.startswith("Evaluating at step"):
-            break
-    process.send_signal(signal.SIGINT)
-    process.communicate(timeout=60)
-    assert process.returncode == 0
-    assert uninterrupted.wait(timeout=300) == 0, (tmp_path / "whole.err").read_text()[-2000:]
+    with started(["--config", "cartpole", "--seed", "0", "--run-dir", whole, *RESUMABLE],
+                 tmp_path / "whole.err") as uninterrupted:
+        process = subprocess.Popen(
+            [sys.executable, str(ROOT / "main.py"), "--config", "cartpole", "--seed", "0",
+             "--run-dir", str(parts), *RESUMABLE], stdout=subprocess.PIPE, text=True)
+        for line in process.stdout:
+            if line.startswith("Evaluating at step"):
+                break
+        process.send_signal(signal.SIGINT)
+        process.communicate(timeout=60)
+        assert process.returncode == 0
+        assert uninterrupted.wait(timeout=300) == 0, (tmp_path / "whole.err").read_text()[-2000:]
     meta, _ = checkpoint.inspect(parts / "checkpoint.h5")
     assert meta["eval_pending"] and meta["step_count"] < 3000  # stopped inside the evaluation
     assert "meta/step_count" in checkpoint.differences(whole / "checkpoint.h5",

@@ -177,20 +177,20 @@ def test_a_sweep_killed_after_its_first_trial_resumes_without_rerunning_it(tmp_p
 
 def test_ctrl_c_stops_a_sweep_its_running_trial_checkpoints_and_resume_finishes_it(tmp_path):
     sweep_dir = tmp_path / "sweep"
-    process = start_sweep(sweep_dir, "--grid", "max_steps=300,4000", "--set", *TINY,
+    process = start_sweep(sweep_dir, "--grid", "max_steps=4000", "--set", *TINY,  # one trial
                           "--cpus-per-trial", CORES)
-    second = sweep_dir / "001_max_steps=4000_seed=0"
-    wait_for(second / "checkpoint.h5", process)
+    trial = sweep_dir / "000_max_steps=4000_seed=0"
+    wait_for(trial / "checkpoint.h5", process)
     os.killpg(process.pid, signal.SIGINT)  # Ctrl-C: the whole foreground job
     out, err = process.communicate(timeout=120)
     assert process.returncode == 130, out + err
     assert err.strip().splitlines()[-1].endswith(f"sweep --resume {sweep_dir.resolve()}")
     resumed = run_main("sweep", "--resume", sweep_dir, timeout=300)
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
-    stopped, resumed_log = (second / "output.log").read_text().split("\n$ ")
+    stopped, resumed_log = (trial / "output.log").read_text().split("\n$ ")
     assert "SIGTERM: saving a checkpoint and stopping" in stopped  # the stop saved its progress
     step = stopped.rsplit("checkpoint.h5 (step ", 1)[1].split(" ")[0].rstrip(",")
-    assert f"resumed {(second / 'checkpoint.h5').resolve()}: step {step}," in resumed_log
+    assert f"resumed {(trial / 'checkpoint.h5').resolve()}: step {step}," in resumed_log
 
 
 def test_a_failing_trial_is_one_line_exit_1_and_resume_plays_only_it_again(tmp_path):

@@ -9,6 +9,17 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+MAX_WORKERS = 8  # each worker imports TensorFlow (about 0.7 GB)
+
+
+def pytest_xdist_auto_num_workers(config):
+    """`-n auto` (setup.cfg): one worker per core this process may use, where xdist would
+    count physical cores (one on many 2-vCPU machines) when psutil is installed.
+    PYTEST_XDIST_AUTO_NUM_WORKERS still decides where it is set; `-n 0` runs serially."""
+    if "PYTEST_XDIST_AUTO_NUM_WORKERS" in os.environ:
+        return None
+    return min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+               else os.cpu_count() or 1, MAX_WORKERS)
 
 
 def run_main(*args, cwd=None, timeout=120):
@@ -30,8 +41,8 @@ def run_here(*args, cwd=None, module="main", timeout=300):
     would print them (what TensorFlow's C++ code, env workers and ffmpeg write goes to the real
     stderr, so a check that stderr holds one line, or no TensorFlow log, needs a fresh
     process); the signal handlers and the Keras dtype policy it changes are put back. A run
-    past `timeout` dumps every thread's traceback and ends the test session (a fresh
-    process's timeout fails only its test). Tests of signals, kills, imports and start-up
+    past `timeout` dumps every thread's traceback and ends its test process (xdist reports
+    the test as crashed and starts another worker; with `-n 0`, the whole session ends). Tests of signals, kills, imports and start-up
     keep fresh processes."""
     import contextlib
     import faulthandler
@@ -51,7 +62,7 @@ def run_here(*args, cwd=None, module="main", timeout=300):
     logging.getLogger().addHandler(log)
     here = os.getcwd()
     os.chdir(cwd or ROOT)  # contextlib.chdir is Python 3.11's; 3.10 is supported
-    faulthandler.dump_traceback_later(timeout, exit=True)  # a hang ends the run, as a timeout
+    faulthandler.dump_traceback_later(timeout, exit=True)  # a hang ends the worker, as a timeout
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), \
                 warnings.catch_warnings(record=True) as caught:

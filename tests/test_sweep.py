@@ -18,6 +18,7 @@ from tests.test_cli import assert_user_error
 TINY = ["learn_start=100", "final_eval_episodes=2", "checkpoint_every=500", "hidden_units=16",
         "plot_every=0", "tensorboard=0"]
 CORES = len(os.sched_getaffinity(0))  # --cpus-per-trial CORES: one trial at a time
+pytestmark = pytest.mark.xdist_group("ray")  # one Ray at a time: two local ones can race for a port
 
 
 @pytest.mark.parametrize("args, fragment", [

@@ -124,23 +124,32 @@ def wait_for(path, process, timeout=240):
         time.sleep(0.1)
 
 
-def test_a_two_configuration_sweep_writes_two_ordinary_runs_a_table_and_a_figure(tmp_path):
+def test_a_sweep_writes_ordinary_runs_a_table_and_a_figure_and_resume_plays_only_its_failure(
+        tmp_path):
     sweep_dir = tmp_path / "sweep"
-    result = run_main("sweep", "--config", "cartpole", "--grid", "learning_rate=1e-3,2e-3",
-                      "--steps", 300, "--set", *TINY, "eval_every=150", "eval_episodes=2",
-                      "--sweep-dir", sweep_dir, timeout=300)
-    assert result.returncode == 0, result.stdout + result.stderr
+    args = ["sweep", "--config", "cartpole", "--grid", "learning_rate=1e-3,2e-3,1e30", "--steps",
+            300, "--set", *TINY, "eval_every=150", "eval_episodes=2"]  # a CPU a trial
+    result = run_main(*args, "--sweep-dir", sweep_dir, timeout=300)
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert "Traceback" not in result.stdout + result.stderr
     trials = sorted(p for p in sweep_dir.iterdir() if p.is_dir() and p.name[0].isdigit())
     assert [p.name for p in trials] == ["000_learning_rate=1e-3_seed=0",
-                                        "001_learning_rate=2e-3_seed=0"]
-    for trial in trials:
+                                        "001_learning_rate=2e-3_seed=0",
+                                        "002_learning_rate=1e30_seed=0"]
+    ran, failed = trials[:2], trials[2]
+    for trial in ran:
         assert {"checkpoint.h5", "log.csv", "result.json", "output.log"} <= \
             {p.name for p in trial.iterdir()}
         assert json.loads((trial / "result.json").read_text())["summary"]["steps"] == 300
+    assert ("trial 002_learning_rate=1e30_seed=0: did not finish (exit 1: error: non-finite "
+            "loss") in result.stdout
+    assert result.stderr.strip().splitlines()[-1].startswith("sweep did not finish every trial")
+    assert not (failed / "result.json").exists()
     with open(sweep_dir / "summary.csv") as handle:
         rows = list(csv.DictReader(handle))
-    assert [(r["learning_rate"], r["seeds"]) for r in rows] == [("1e-3", "1/1"), ("2e-3", "1/1")]
-    for row, trial in zip(rows, trials):
+    assert [(r["learning_rate"], r["seeds"]) for r in rows] == [
+        ("1e-3", "1/1"), ("2e-3", "1/1"), ("1e30", "0/1")]
+    for row, trial in zip(rows, ran):
         summary = json.loads((trial / "result.json").read_text())["summary"]
         assert float(row["final_mean"]) == pytest.approx(summary["final_eval"]["mean"])
         assert float(row["best_eval_mean"]) == pytest.approx(summary["best_eval"])
@@ -148,16 +157,21 @@ def test_a_two_configuration_sweep_writes_two_ordinary_runs_a_table_and_a_figure
                                            for p in trial.glob("*_best.h5"))
     assert (sweep_dir / "comparison.png").stat().st_size > 1000
     assert "learning_rate=2e-3" in result.stdout and "1/1" in result.stdout
-    tested = run_here("--load", trials[1] / "checkpoint.h5", "--evaluate", 1)  # an ordinary run
+    tested = run_here("--load", ran[1] / "checkpoint.h5", "--evaluate", 1)  # an ordinary run
     assert tested.returncode == 0 and "learning_rate" not in tested.stderr, tested.stderr
+    done = [(t / "attempts.json").read_text() for t in ran]
+    again = run_main("sweep", "--resume", sweep_dir, timeout=300)
+    assert again.returncode == 1 and "1 to play" in again.stdout, again.stdout + again.stderr
+    assert len(json.loads((failed / "attempts.json").read_text())) == 2
+    assert [(t / "attempts.json").read_text() for t in ran] == done  # not played again
 
 
 def test_a_sweep_killed_after_its_first_trial_resumes_without_rerunning_it(tmp_path):
     sweep_dir = tmp_path / "sweep"
-    process = start_sweep(sweep_dir, "--grid", "max_steps=300,4000", "--set", *TINY,
+    process = start_sweep(sweep_dir, "--grid", "max_steps=300,2000", "--set", *TINY,
                           "--cpus-per-trial", CORES)
-    first, second = sweep_dir / "000_max_steps=300_seed=0", sweep_dir / "001_max_steps=4000_seed=0"
-    wait_for(second / "checkpoint.h5", process)  # at step 500 of 4,000: seconds from its end
+    first, second = sweep_dir / "000_max_steps=300_seed=0", sweep_dir / "001_max_steps=2000_seed=0"
+    wait_for(second / "checkpoint.h5", process)  # at step 500 of 2,000: seconds from its end
     process.send_signal(signal.SIGKILL)
     process.communicate()
     done = (first / "result.json").read_text(), (first / "result.json").stat().st_mtime_ns
@@ -171,16 +185,16 @@ def test_a_sweep_killed_after_its_first_trial_resumes_without_rerunning_it(tmp_p
     assert len(commands) == 1  # never rerun
     log = (second / "output.log").read_text()
     assert f"--load {(second / 'checkpoint.h5').resolve()}" in log and "resumed " in log
-    assert json.loads((second / "result.json").read_text())["summary"]["steps"] == 4000
+    assert json.loads((second / "result.json").read_text())["summary"]["steps"] == 2000
     attempts = json.loads((second / "attempts.json").read_text())
     assert len(attempts) == 2 and attempts[0]["exit"] is None and attempts[1]["exit"] == 0
 
 
 def test_ctrl_c_stops_a_sweep_its_running_trial_checkpoints_and_resume_finishes_it(tmp_path):
     sweep_dir = tmp_path / "sweep"
-    process = start_sweep(sweep_dir, "--grid", "max_steps=4000", "--set", *TINY,  # one trial
+    process = start_sweep(sweep_dir, "--grid", "max_steps=2000", "--set", *TINY,  # one trial
                           "--cpus-per-trial", CORES)
-    trial = sweep_dir / "000_max_steps=4000_seed=0"
+    trial = sweep_dir / "000_max_steps=2000_seed=0"
     wait_for(trial / "checkpoint.h5", process)
     os.killpg(process.pid, signal.SIGINT)  # Ctrl-C: the whole foreground job
     out, err = process.communicate(timeout=120)
@@ -192,25 +206,6 @@ def test_ctrl_c_stops_a_sweep_its_running_trial_checkpoints_and_resume_finishes_
     assert "SIGTERM: saving a checkpoint and stopping" in stopped  # the stop saved its progress
     step = stopped.rsplit("checkpoint.h5 (step ", 1)[1].split(" ")[0].rstrip(",")
     assert f"resumed {(trial / 'checkpoint.h5').resolve()}: step {step}," in resumed_log
-
-
-def test_a_failing_trial_is_one_line_exit_1_and_resume_plays_only_it_again(tmp_path):
-    sweep_dir = tmp_path / "sweep"
-    args = ["sweep", "--config", "cartpole", "--grid", "learning_rate=1e-3,1e30", "--steps",
-            200, "--set", *TINY, "--cpus-per-trial", CORES]
-    result = run_main(*args, "--sweep-dir", sweep_dir, timeout=300)
-    assert result.returncode == 1, result.stdout + result.stderr
-    assert "Traceback" not in result.stdout + result.stderr
-    failed = sweep_dir / "001_learning_rate=1e30_seed=0"
-    assert ("trial 001_learning_rate=1e30_seed=0: did not finish (exit 1: error: non-finite "
-            "loss") in result.stdout
-    assert result.stderr.strip().splitlines()[-1].startswith("sweep did not finish every trial")
-    assert not (failed / "result.json").exists()
-    again = run_main("sweep", "--resume", sweep_dir, timeout=300)
-    assert again.returncode == 1 and "1 to play" in again.stdout, again.stdout + again.stderr
-    assert len(json.loads((failed / "attempts.json").read_text())) == 2
-    ran = sweep_dir / "000_learning_rate=1e-3_seed=0" / "attempts.json"
-    assert len(json.loads(ran.read_text())) == 1
 
 
 def test_a_trial_stopped_before_its_first_checkpoint_starts_again_and_keeps_what_it_left(

@@ -10,16 +10,24 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 MAX_WORKERS = 8  # each worker imports TensorFlow (about 0.7 GB)
+HANG_LOG = ROOT / ".pytest_cache" / f"run_here-hang-{os.getpid()}.txt"  # see run_here
 
 
 def pytest_xdist_auto_num_workers(config):
-    """`-n auto` (setup.cfg): one worker per core this process may use, where xdist would
-    count physical cores (one on many 2-vCPU machines) when psutil is installed.
-    PYTEST_XDIST_AUTO_NUM_WORKERS still decides where it is set; `-n 0` runs serially."""
-    if "PYTEST_XDIST_AUTO_NUM_WORKERS" in os.environ:
+    """`-n auto` (setup.cfg): one worker per core this process may use (its affinity, and a
+    cgroup CPU quota where one is set), at most MAX_WORKERS, where xdist would count physical
+    cores (one on many 2-vCPU machines) when psutil is installed. PYTEST_XDIST_AUTO_NUM_WORKERS,
+    PYTHON_CPU_COUNT and `-X cpu_count` still decide where set; `-n 0` runs serially."""
+    if ({"PYTEST_XDIST_AUTO_NUM_WORKERS", "PYTHON_CPU_COUNT"} & set(os.environ)
+            or "cpu_count" in sys._xoptions):
         return None
-    return min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-               else os.cpu_count() or 1, MAX_WORKERS)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    try:  # cgroup v2: "max 100000", or "200000 100000" for two CPUs' worth
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()
+        cores = min(cores, max(1, int(quota) // int(period)))
+    except (OSError, ValueError):
+        pass
+    return max(1, min(cores or 1, MAX_WORKERS))
 
 
 def run_main(*args, cwd=None, timeout=120):
@@ -41,9 +49,9 @@ def run_here(*args, cwd=None, module="main", timeout=300):
     would print them (what TensorFlow's C++ code, env workers and ffmpeg write goes to the real
     stderr, so a check that stderr holds one line, or no TensorFlow log, needs a fresh
     process); the signal handlers and the Keras dtype policy it changes are put back. A run
-    past `timeout` dumps every thread's traceback and ends its test process (xdist reports
-    the test as crashed and starts another worker; with `-n 0`, the whole session ends). Tests of signals, kills, imports and start-up
-    keep fresh processes."""
+    past `timeout` writes every thread's traceback to HANG_LOG and ends its test process, and
+    with it the run (setup.cfg's --max-worker-restart=0; with `-n 0` the session ends).
+    Tests of signals, kills, imports and start-up keep fresh processes."""
     import contextlib
     import faulthandler
     import importlib
@@ -62,7 +70,9 @@ def run_here(*args, cwd=None, module="main", timeout=300):
     logging.getLogger().addHandler(log)
     here = os.getcwd()
     os.chdir(cwd or ROOT)  # contextlib.chdir is Python 3.11's; 3.10 is supported
-    faulthandler.dump_traceback_later(timeout, exit=True)  # a hang ends the worker, as a timeout
+    HANG_LOG.parent.mkdir(exist_ok=True)
+    hang_log = open(HANG_LOG, "w")  # not stderr: pytest's capture of it dies with the process
+    faulthandler.dump_traceback_later(timeout, exit=True, file=hang_log)  # a hang: a timeout
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), \
                 warnings.catch_warnings(record=True) as caught:
@@ -84,6 +94,8 @@ def run_here(*args, cwd=None, module="main", timeout=300):
             code = 1
     finally:
         faulthandler.cancel_dump_traceback_later()
+        hang_log.close()
+        os.unlink(HANG_LOG)  # reached only when it did not hang
         os.chdir(here)
         logging.getLogger().removeHandler(log)
         for sig, handler in handlers.items():

@@ -48,8 +48,9 @@ def assert_user_error(result, *fragments):
     (["--set", "memory_size=8", "num_envs=2", "--steps", "10"], "not more than frame_stack=4"),
     (["--set", "learn_start=5000", "--steps", "10"], "learning would never start"),
 ])
-def test_bad_input_is_one_line_and_exit_2(args, fragment):
-    assert_user_error(run_here(*args), fragment)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, fragment):
+    assert_user_error(run_here(*args, cwd=tmp_path), fragment)  # no --run-dir: checkpoints/...
+    assert list(tmp_path.glob("checkpoints/*")) == []  # no run folder left behind
 
 
 @pytest.mark.parametrize("args, fragment", [

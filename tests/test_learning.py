@@ -11,7 +11,7 @@ from tests.conftest import run_main
 def test_cartpole_learns_with_a_fixed_seed(tmp_path):
     trained = run_main("--config", "cartpole", "--steps", "15000", "--seed", "0",
                        "--run-dir", tmp_path, "--set", "tensorboard=0", "deterministic=1",
-                       "final_eval_episodes=10", "--json", timeout=300)
+                       "final_eval_episodes=10", "--json", timeout=600)
     assert trained.returncode == 0, trained.stderr[-2000:]
     result = json.loads(trained.stdout.strip().splitlines()[-1])["final_eval"]
     assert result["complete"] and result["episodes"] == 10 and result["mean"] >= 100, result

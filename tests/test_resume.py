@@ -67,7 +67,8 @@ def test_stopped_inside_an_evaluation_and_resumed_equals_uninterrupted(tmp_path)
     assert meta["eval_pending"] and meta["step_count"] < 3000  # stopped inside the evaluation
     assert "meta/step_count" in checkpoint.differences(whole / "checkpoint.h5",
                                                        parts / "checkpoint.h5")
-    resumed = run_main("--load", parts / "checkpoint.h5", "--set", "deterministic=1")
+    resumed = run_main("--load", parts / "checkpoint.h5", "--set", "deterministic=1",
+                       timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert "resumed the game in progress" in resumed.stdout
     assert checkpoint.differences(whole / "checkpoint.h5", parts / "checkpoint.h5") == []

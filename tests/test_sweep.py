@@ -149,6 +149,7 @@ def test_a_sweep_writes_ordinary_runs_a_table_and_a_figure_and_resume_plays_only
         rows = list(csv.DictReader(handle))
     assert [(r["learning_rate"], r["seeds"]) for r in rows] == [
         ("1e-3", "1/1"), ("2e-3", "1/1"), ("1e30", "0/1")]
+    assert [rows[2][k] for k in ("final_mean", "best_eval_mean", "final_by_seed")] == [""] * 3
     for row, trial in zip(rows, ran):
         summary = json.loads((trial / "result.json").read_text())["summary"]
         assert float(row["final_mean"]) == pytest.approx(summary["final_eval"]["mean"])
@@ -160,6 +161,7 @@ def test_a_sweep_writes_ordinary_runs_a_table_and_a_figure_and_resume_plays_only
     tested = run_here("--load", ran[1] / "checkpoint.h5", "--evaluate", 1)  # an ordinary run
     assert tested.returncode == 0 and "learning_rate" not in tested.stderr, tested.stderr
     done = [(t / "attempts.json").read_text() for t in ran]
+    assert all(len(json.loads(attempts)) == 1 for attempts in done)  # each played once
     again = run_main("sweep", "--resume", sweep_dir, timeout=300)
     assert again.returncode == 1 and "1 to play" in again.stdout, again.stdout + again.stderr
     assert len(json.loads((failed / "attempts.json").read_text())) == 2
@@ -168,10 +170,10 @@ def test_a_sweep_writes_ordinary_runs_a_table_and_a_figure_and_resume_plays_only
 
 def test_a_sweep_killed_after_its_first_trial_resumes_without_rerunning_it(tmp_path):
     sweep_dir = tmp_path / "sweep"
-    process = start_sweep(sweep_dir, "--grid", "max_steps=300,2000", "--set", *TINY,
+    process = start_sweep(sweep_dir, "--grid", "max_steps=300,4000", "--set", *TINY,
                           "--cpus-per-trial", CORES)
-    first, second = sweep_dir / "000_max_steps=300_seed=0", sweep_dir / "001_max_steps=2000_seed=0"
-    wait_for(second / "checkpoint.h5", process)  # at step 500 of 2,000: seconds from its end
+    first, second = sweep_dir / "000_max_steps=300_seed=0", sweep_dir / "001_max_steps=4000_seed=0"
+    wait_for(second / "checkpoint.h5", process)  # at step 500 of 4,000: seconds from its end
     process.send_signal(signal.SIGKILL)
     process.communicate()
     done = (first / "result.json").read_text(), (first / "result.json").stat().st_mtime_ns
@@ -185,16 +187,16 @@ def test_a_sweep_killed_after_its_first_trial_resumes_without_rerunning_it(tmp_p
     assert len(commands) == 1  # never rerun
     log = (second / "output.log").read_text()
     assert f"--load {(second / 'checkpoint.h5').resolve()}" in log and "resumed " in log
-    assert json.loads((second / "result.json").read_text())["summary"]["steps"] == 2000
+    assert json.loads((second / "result.json").read_text())["summary"]["steps"] == 4000
     attempts = json.loads((second / "attempts.json").read_text())
     assert len(attempts) == 2 and attempts[0]["exit"] is None and attempts[1]["exit"] == 0
 
 
 def test_ctrl_c_stops_a_sweep_its_running_trial_checkpoints_and_resume_finishes_it(tmp_path):
     sweep_dir = tmp_path / "sweep"
-    process = start_sweep(sweep_dir, "--grid", "max_steps=2000", "--set", *TINY,  # one trial
+    process = start_sweep(sweep_dir, "--grid", "max_steps=4000", "--set", *TINY,  # one trial
                           "--cpus-per-trial", CORES)
-    trial = sweep_dir / "000_max_steps=2000_seed=0"
+    trial = sweep_dir / "000_max_steps=4000_seed=0"
     wait_for(trial / "checkpoint.h5", process)
     os.killpg(process.pid, signal.SIGINT)  # Ctrl-C: the whole foreground job
     out, err = process.communicate(timeout=120)

@@ -21,13 +21,14 @@ def pytest_xdist_auto_num_workers(config):
     if ({"PYTEST_XDIST_AUTO_NUM_WORKERS", "PYTHON_CPU_COUNT"} & set(os.environ)
             or "cpu_count" in sys._xoptions):
         return None
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+        else os.cpu_count() or 1
     try:  # cgroup v2: "max 100000", or "200000 100000" for two CPUs' worth
         quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()
         cores = min(cores, max(1, int(quota) // int(period)))
     except (OSError, ValueError):
         pass
-    return max(1, min(cores or 1, MAX_WORKERS))
+    return min(cores, MAX_WORKERS)
 
 
 def run_main(*args, cwd=None, timeout=120):

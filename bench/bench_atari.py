@@ -39,7 +39,7 @@ OURS_SETTINGS = [f"epsilon={HELD_EPSILON}", f"epsilon_min={HELD_EPSILON}", "eval
 def sb3_settings(train_every=None):
     """SB3 DQN's keyword arguments, from the thesis preset (learning every `train_every` env
     steps if given): what SB3 receives."""
-    from config import preset
+    from keras_dqn.config import preset
     c = preset("thesis").given(train_every=train_every)
     return {
         "learning_rate": c.learning_rate, "buffer_size": c.memory_size,
@@ -95,9 +95,9 @@ FORWARD_CODE = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
 import numpy as np, cli
-from config import preset
-from report import CORE
-from preprocessing import FramePipeline
+from keras_dqn.config import preset
+from keras_dqn.report import CORE
+from keras_dqn.preprocessing import FramePipeline
 config = preset("thesis").replace(seed=0)
 pipeline = FramePipeline(None, 4, (84, 84), np.uint8)
 agent = cli.build_agent(CORE, config, pipeline, 9)

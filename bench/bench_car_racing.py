@@ -27,8 +27,8 @@ sys.path.insert(0, str(ROOT))
 def preset_actions(count, seed=0):
     """`count` action indices drawn as the preset explores (gas-biased: a gas action 15x as
     often as each other), the distribution of the timed loop's steps (epsilon ~0.97-0.99)."""
-    from car_racing.car_dqn import gas_weights
-    from car_racing.settings import PRESET as config
+    from keras_dqn.car_racing.car_dqn import gas_weights
+    from keras_dqn.car_racing.settings import PRESET as config
     weights = gas_weights(config, config.car_actions)
     return np.random.default_rng(seed).choice(len(weights), size=count, p=weights)
 
@@ -37,8 +37,8 @@ def raw_env_rate(frames):
     """The raw continuous env, every frame rendered, driven by the preset's action table and
     exploration distribution, each action held for the preset's 3 frames."""
     import gymnasium as gym
-    from car_racing.car_dqn import action_table
-    from car_racing.settings import PRESET as config
+    from keras_dqn.car_racing.car_dqn import action_table
+    from keras_dqn.car_racing.settings import PRESET as config
     table = action_table(config.car_actions)
     env = gym.make("CarRacing-v3")
     env.reset(seed=0)
@@ -57,8 +57,8 @@ def raw_env_rate(frames):
 def stack_rate(agent_steps):
     """Our env stack alone (action table, repeat with render skipping, early stop off), the
     same actions as the raw env."""
-    from car_racing.car_dqn import make_car_env
-    from car_racing.settings import PRESET
+    from keras_dqn.car_racing.car_dqn import make_car_env
+    from keras_dqn.car_racing.settings import PRESET
     config = PRESET.replace(max_negative_rewards=0)
     env, pipeline = make_car_env(config)
     pipeline.reset(env.reset(seed=0)[0])

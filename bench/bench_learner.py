@@ -100,10 +100,10 @@ def forward_flops(model):
 
 
 def build(network_name, precision, fused, double):
-    import car_racing
-    from car_racing.settings import PRESET as CAR
-    from config import preset
-    from network import DeepQNetwork
+    from keras_dqn import car_racing
+    from keras_dqn.car_racing.settings import PRESET as CAR
+    from keras_dqn.config import preset
+    from keras_dqn.network import DeepQNetwork
     DeepQNetwork.fuse_update = fused
     DeepQNetwork.xla_prefix = not os.environ.get("BENCH_NO_XLA_PREFIX")
     DeepQNetwork.call_traced = not os.environ.get("BENCH_POLY_CALL")

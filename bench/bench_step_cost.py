@@ -33,9 +33,9 @@ def train(run_dir, steps, load=None):
 
 
 def loaded(path):
-    import checkpoint
-    import cli
-    from report import CORE
+    from keras_dqn import checkpoint
+    from keras_dqn import cli
+    from keras_dqn.report import CORE
     meta, config = checkpoint.inspect(path)
     env, pipeline = CORE.make_env(config)
     agent = cli.build_agent(CORE, config, pipeline, int(env.action_space.n))

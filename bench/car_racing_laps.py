@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from car_racing.car_dqn import skipped_tiles, visited_tiles  # noqa: E402
+from keras_dqn.car_racing.car_dqn import skipped_tiles, visited_tiles  # noqa: E402
 NEAR = 0.9
 
 
@@ -97,17 +97,17 @@ def class_summary(scores, laps):
 
 def main(argv=None):
     """The command line, under cli.guarded as main.py's is (a UserError: one line, exit 2)."""
-    import cli
+    from keras_dqn import cli
     return cli.guarded(lambda: play_test(sys.argv[1:] if argv is None else argv))
 
 
 def play_test(argv):
-    import cli
-    import evaluation
-    from errors import UserError
-    from car_racing.__main__ import REPORTS
-    from car_racing.car_dqn import action_table
-    from car_racing.results import parse_args
+    from keras_dqn import cli
+    from keras_dqn import evaluation
+    from keras_dqn.errors import UserError
+    from keras_dqn.car_racing.__main__ import REPORTS
+    from keras_dqn.car_racing.car_dqn import action_table
+    from keras_dqn.car_racing.results import parse_args
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--load", required=True)

@@ -12,8 +12,8 @@ from PIL import Image, ImageDraw
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from config import preset  # noqa: E402
-from environment import make_gym_env  # noqa: E402
+from keras_dqn.config import preset  # noqa: E402
+from keras_dqn.environment import make_gym_env  # noqa: E402
 
 
 def frame(pool, steps=80):

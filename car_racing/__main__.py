@@ -1,66 +1,12 @@
-"""`python -m car_racing`: report 003's DQN on CarRacing-v3.
-
-    python -m car_racing [--steps N] [main.py options]    train with the car_racing preset
-    python -m car_racing --load RUN/checkpoint.h5 ...     resume, or --evaluate N
-    python -m car_racing results --load RUN/best.h5       the report's 100-episode test
-    python -m car_racing plot RUN [RUN ...] [--out F] [--by steps]   training figure; several: comparison
-    python -m car_racing sweep --grid KEY=V1,V2 --seeds N  configurations and seeds on Ray Tune
-"""
-import argparse
+"""`python -m car_racing ...` from a checkout: report 003's command (`keras_dqn/car_racing/`)."""
 import sys
-from pathlib import Path
 
-import cli
-from errors import UserError
-
-from car_racing import REPORT
-from car_racing.plot import compare_figure, training_figure
-from car_racing.results import results
-
-USAGE = __doc__.split("\n\n", 1)[1].rstrip()
+from keras_dqn.car_racing.__main__ import main as command
 
 
-REPORTS = {REPORT.name: REPORT}
-
-
-def plot(argv):
-    parser = argparse.ArgumentParser(prog="python -m car_racing plot")
-    parser.add_argument("runs", nargs="+", help="run folders (with log.csv)")
-    parser.add_argument("--out", help="comparison figure path (default compare.png here)")
-    parser.add_argument("--by", choices=("episode", "steps"), default="episode",
-                        help="the comparison's x axis: episode (figure 31) or agent steps")
-
-    def error(message):
-        raise UserError(f"{message} (see python -m car_racing plot --help)")
-    parser.error = error
-    args = parser.parse_args(argv)
-    if args.by == "steps" and len(args.runs) < 2:
-        raise UserError("--by steps is the comparison's axis: give two or more run folders")
-    if args.out and len(args.runs) < 2:
-        raise UserError("--out names the comparison figure: give two or more run folders "
-                        "(one run's figure is RUN/car_training.png)")
-    for run in args.runs:
-        if not (Path(run) / "log.csv").exists():
-            raise UserError(f"{run}: no log.csv there; give a run folder made by training")
-    for run in args.runs:
-        for path in training_figure(run):
-            print(path)
-    if len(args.runs) > 1:
-        print(compare_figure(args.runs, args.out or "compare.png", args.by))
-    return 0
-
-
-def main(argv):
-    if argv[:1] == ["results"]:
-        return cli.guarded(lambda: results(argv[1:], REPORTS))
-    if argv[:1] == ["plot"]:
-        return cli.guarded(lambda: plot(argv[1:]))
-    if argv[:1] == ["sweep"]:
-        import sweep
-        return sweep.main(argv[1:], REPORTS, "car_racing", "car_racing")
-    return cli.main(argv, REPORTS, prog="python -m car_racing", epilog=USAGE,
-                    default_preset="car_racing")
+def main(argv=None):
+    return command(sys.argv[1:] if argv is None else argv, prog="python -m car_racing")
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    sys.exit(main())

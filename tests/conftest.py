@@ -113,7 +113,7 @@ def run_here(*args, cwd=None, module="main", timeout=300):
 
 @pytest.fixture
 def tiny_config():
-    from config import preset
+    from keras_dqn.config import preset
     return preset("cartpole").replace(hidden_units=(8,), memory_size=64, batch_size=8,
                                       learn_start=8, seed=0)
 
@@ -121,10 +121,10 @@ def tiny_config():
 def training_parts(config, run_dir, report=None):
     """A real agent, real env lanes and a run folder for driving `training.train` directly,
     built from `report`'s pieces (the core's by default)."""
-    import cli
-    from lanes import Lanes
-    from report import CORE
-    from run_folder import Run
+    from keras_dqn import cli
+    from keras_dqn.lanes import Lanes
+    from keras_dqn.report import CORE
+    from keras_dqn.run_folder import Run
     report = report or CORE
     run_dir.mkdir(parents=True, exist_ok=True)
     lanes = Lanes(config, report.make_env)
@@ -137,7 +137,7 @@ def make_agent(config):
     """A real Agent on 4-float states and 2 actions, with the thesis's keyword arguments."""
     import numpy as np
 
-    from agent import Agent
+    from keras_dqn.agent import Agent
     return Agent(2, learning_rate=config.learning_rate, input_dimension=(4,),
                  batch_size=config.batch_size, discount_factor=config.discount_factor,
                  memory_size=config.memory_size, epsilon=config.epsilon,

@@ -15,7 +15,7 @@ def test_epsilon_decays_linearly_to_its_floor(tiny_config):
 
 
 def test_thesis_schedule_reaches_the_floor_after_a_million_steps(tiny_config):
-    from config import preset
+    from keras_dqn.config import preset
     thesis = preset("thesis")
     agent = make_agent(tiny_config.replace(epsilon=thesis.epsilon, epsilon_min=thesis.epsilon_min,
                                            epsilon_decay=thesis.epsilon_decay))
@@ -69,7 +69,7 @@ def test_tests_draw_from_their_own_generator(tiny_config):
 
 
 def test_non_finite_q_values_stop_with_the_step(tiny_config):
-    from errors import TrainingError
+    from keras_dqn.errors import TrainingError
     agent = make_agent(tiny_config.replace(epsilon_test=0.0))
     agent.networks.set_weights([np.full_like(w, np.nan) for w in agent.networks.model.get_weights()])
     agent.step_count = 1234

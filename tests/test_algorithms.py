@@ -7,10 +7,10 @@ positive state is the state), so Q(s) = s @ W + b with W and b chosen here."""
 import numpy as np
 import pytest
 
-from agent import Agent
-from config import preset
-from network import DeepQNetwork
-from replay_memory import ReplayMemory
+from keras_dqn.agent import Agent
+from keras_dqn.config import preset
+from keras_dqn.network import DeepQNetwork
+from keras_dqn.replay_memory import ReplayMemory
 
 GAMMA = 0.9
 ONLINE = np.array([[1.0, 0.0, 2.0], [0.0, 3.0, 1.0]])  # Q(s) = s @ W
@@ -306,6 +306,6 @@ def test_the_agent_resets_once_training_passes_each_multiple_of_reset_every(thre
 
 
 def test_reset_layers_beyond_the_network_is_refused_when_it_is_built():
-    from errors import UserError
+    from keras_dqn.errors import UserError
     with pytest.raises(UserError, match="reset_layers=9: this network has 5 layers"):
         cnn_network(reset_every=100, reset_layers=9)

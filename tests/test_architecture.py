@@ -1,18 +1,15 @@
-"""The shape of the code: the core imports no report package, no module imports itself back
-through others, and no core function is longer than a screen."""
+"""The shape of the code: the machinery is one package, `keras_dqn`, that imports nothing of
+the checkout's top-level files; its core imports no report package, no module imports itself
+back through others, and no core function is longer than a screen."""
 import ast
 
 import pytest
 
 from tests.conftest import ROOT
 
-CORE = ["agent", "callbacks", "checkpoint", "cli", "config", "environment", "errors",
-        "evaluation", "lanes", "network", "plotting", "preprocessing", "replay_memory",
-        "report", "resume", "run_folder", "sum_tree", "training", "video", "augmentation",
-        "learner", "numpy_policy"]
-REPORTS = ["car_racing"]
-PACKAGES = ["sweep"]  # core packages: held to the same rules
-SWEEP = ["sweep", "sweep.command", "sweep.plan", "sweep.summary", "sweep.trial"]
+PACKAGE = "keras_dqn"
+FACADES = ["main", "network", "agent", "car_racing", "car_racing.__main__"]  # the seeds' names
+REPORTS = [f"{PACKAGE}.car_racing"]
 LONGEST = 50  # lines of a function, its docstring included
 
 
@@ -21,18 +18,30 @@ def module_path(name):
     return path if path.exists() else ROOT / name.replace(".", "/") / "__init__.py"
 
 
-def project_modules():
-    names = list(CORE) + ["main"]
-    for package in [*PACKAGES, *REPORTS]:
-        names += [f"{package}.{p.stem}" if p.stem != "__init__" else package
-                  for p in sorted((ROOT / package).glob("*.py"))]
+def package_modules():
+    """Every module of the package, found on disk (as the wheel's packages are)."""
+    names = []
+    for path in sorted((ROOT / PACKAGE).rglob("*.py")):
+        parts = path.relative_to(ROOT).with_suffix("").parts
+        names.append(".".join(parts[:-1] if parts[-1] == "__init__" else parts))
     return names
+
+
+def is_report(name):
+    return any(name == r or name.startswith(r + ".") for r in REPORTS)
+
+
+CORE = [name for name in package_modules() if not is_report(name)]
+
+
+def project_modules():
+    return package_modules() + FACADES
 
 
 def imports(name):
     """Every project module `name` imports, at its top or inside a function."""
     found = set()
-    known = set(project_modules()) | set(REPORTS)
+    known = set(project_modules())
     for node in ast.walk(ast.parse(module_path(name).read_text())):
         if isinstance(node, ast.Import):
             targets = [alias.name for alias in node.names]
@@ -45,13 +54,30 @@ def imports(name):
 
 
 def test_the_graph_helper_sees_a_function_level_import():
-    assert "car_racing.network" in imports("car_racing")  # imported inside car_cnn()
+    assert "keras_dqn.car_racing.network" in imports("keras_dqn.car_racing")  # in car_cnn()
 
 
-@pytest.mark.parametrize("name", CORE + SWEEP)
+def test_the_package_is_found_whole():
+    assert {"keras_dqn.sum_tree", "keras_dqn.sweep.trial", "keras_dqn.car_racing.car_dqn",
+            "keras_dqn.main"} <= set(package_modules())
+
+
+@pytest.mark.parametrize("name", CORE)
 def test_the_core_imports_no_report_package(name):
-    reports = {target for target in imports(name) if target.split(".")[0] in REPORTS}
+    reports = {target for target in imports(name) if is_report(target)}
     assert not reports, f"{name} imports {sorted(reports)}"
+
+
+@pytest.mark.parametrize("name", package_modules())
+def test_the_package_imports_none_of_the_top_level_files(name):
+    back = imports(name) & set(FACADES)
+    assert not back, f"{name} imports the checkout's {sorted(back)}: point it into {PACKAGE}"
+
+
+@pytest.mark.parametrize("name", FACADES)
+def test_the_top_level_files_only_point_into_the_package(name):
+    other = {target for target in imports(name) if not target.startswith(PACKAGE)}
+    assert not other, f"{name} imports {sorted(other)}: the top-level files import {PACKAGE} only"
 
 
 def test_no_import_cycle():
@@ -65,7 +91,7 @@ def test_no_import_cycle():
         visit(name, [])
 
 
-@pytest.mark.parametrize("name", CORE + SWEEP)
+@pytest.mark.parametrize("name", CORE)
 def test_no_core_function_is_longer_than_a_screen(name):
     tree = ast.parse(module_path(name).read_text())
     long = [(node.name, node.end_lineno - node.lineno + 1) for node in ast.walk(tree)
@@ -77,9 +103,9 @@ def test_no_core_function_is_longer_than_a_screen(name):
 def test_every_network_a_report_allows_has_a_builder():
     from dataclasses import fields
 
-    import network
-    from car_racing import REPORT
-    from report import CORE as CORE_REPORT
+    from keras_dqn import network
+    from keras_dqn.car_racing import REPORT
+    from keras_dqn.report import CORE as CORE_REPORT
     for report in (CORE_REPORT, REPORT):
         choices = next(f for f in fields(report.config_class) if f.name == "network")
         assert set(choices.metadata["choices"]) <= set(network.BUILDERS) | set(report.networks)
@@ -88,10 +114,10 @@ def test_every_network_a_report_allows_has_a_builder():
 def test_report_packages_are_found_by_name_only_when_named():
     import subprocess
     import sys
-    code = ("import sys; sys.path.insert(0, sys.argv[1]); import main, cli; "
-            "assert 'car_racing' not in sys.modules; "
-            "from report import find_preset; find_preset('car_racing', main.REPORTS); "
-            "assert 'car_racing' in sys.modules and 'tensorflow' not in sys.modules")
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import main; from keras_dqn import cli; "
+            "assert 'keras_dqn.car_racing' not in sys.modules; "
+            "from keras_dqn.report import find_preset; find_preset('car_racing', main.REPORTS); "
+            "assert 'keras_dqn.car_racing' in sys.modules and 'tensorflow' not in sys.modules")
     result = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True,
                             text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]

@@ -5,10 +5,10 @@ import json
 import pytest
 
 from conftest import run_here
-from config import apply_overrides, preset
-from environment import make_gym_env
-from errors import UserError
-from evaluation import protocol
+from keras_dqn.config import apply_overrides, preset
+from keras_dqn.environment import make_gym_env
+from keras_dqn.errors import UserError
+from keras_dqn.evaluation import protocol
 
 
 def test_the_preset_is_the_drq_epsilon_recipe():
@@ -78,7 +78,7 @@ def test_frame_pool_beyond_the_frameskip_or_off_ale_is_refused():
         make_gym_env(preset("atari100k").replace(frame_pool=5))
     with pytest.raises(UserError, match="frame_pool is for ALE games; CartPole-v1"):
         make_gym_env(preset("cartpole").replace(frame_pool=2))
-    from car_racing.settings import PRESET as CAR
+    from keras_dqn.car_racing.settings import PRESET as CAR
     for setting in ("frame_pool=2", "repeat_action_probability=0"):
         with pytest.raises(UserError, match=f"{setting.split('=')[0]} is for ALE games, not Car"):
             apply_overrides(CAR, [setting])

@@ -3,10 +3,10 @@ import keras
 import numpy as np
 import pytest
 
-import augmentation
-from config import preset
-from errors import UserError
-from network import DeepQNetwork
+from keras_dqn import augmentation
+from keras_dqn.config import preset
+from keras_dqn.errors import UserError
+from keras_dqn.network import DeepQNetwork
 
 PAD = 4
 
@@ -95,7 +95,7 @@ def test_the_saved_model_holds_no_augmentation(tmp_path):
 
 
 def test_the_agent_draws_the_moves_with_the_batch_from_its_generator():
-    from agent import Agent
+    from keras_dqn.agent import Agent
     config = small(augment="shift", augment_pad=2, n_step=1)
 
     def filled():

@@ -63,8 +63,8 @@ def test_the_car_racing_baselines_explore_as_the_preset_does():
     import numpy as np
 
     import bench_car_racing
-    from car_racing.car_dqn import gas_weights
-    from car_racing.settings import PRESET
+    from keras_dqn.car_racing.car_dqn import gas_weights
+    from keras_dqn.car_racing.settings import PRESET
     actions = bench_car_racing.preset_actions(30_000)
     frequencies = np.bincount(actions, minlength=5) / len(actions)
     assert frequencies == pytest.approx(gas_weights(PRESET, 5), abs=0.01)
@@ -75,7 +75,7 @@ def test_step_cost_times_acting_greedily(tmp_path):
     """bench_step_cost's act figure: a forward pass on every step, whatever the agent's
     epsilon was."""
     import bench_step_cost
-    from config import preset
+    from keras_dqn.config import preset
     from tests.conftest import training_parts
     config = preset("cartpole").replace(hidden_units=(8,), seed=0)
     agent, lanes, _ = training_parts(config, tmp_path)
@@ -101,8 +101,8 @@ def test_the_replay_bench_times_both_memories_on_the_presets_cycle():
 
 def test_the_lap_record_reads_tiles_and_frames_where_the_episode_ends(capsys):
     import car_racing_laps
-    from car_racing.car_dqn import SELECTED_ACTIONS, make_car_env
-    from car_racing.settings import PRESET
+    from keras_dqn.car_racing.car_dqn import SELECTED_ACTIONS, make_car_env
+    from keras_dqn.car_racing.settings import PRESET
     env, _ = make_car_env(PRESET, for_eval=True)
     env = car_racing_laps.LapRecord(env, trace=[1], table=SELECTED_ACTIONS)
     env.reset(seed=0)
@@ -124,8 +124,8 @@ def test_the_lap_record_reads_tiles_and_frames_where_the_episode_ends(capsys):
 
 def test_an_early_stop_in_the_test_is_not_a_playfield_exit():
     import car_racing_laps
-    from car_racing.car_dqn import make_car_env
-    from car_racing.settings import PRESET
+    from keras_dqn.car_racing.car_dqn import make_car_env
+    from keras_dqn.car_racing.settings import PRESET
     config = PRESET.replace(early_stop_in_eval=True)
     env, _ = make_car_env(config, for_eval=True)
     env = car_racing_laps.LapRecord(env)

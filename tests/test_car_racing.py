@@ -8,11 +8,11 @@ import pytest
 import subprocess
 import sys
 
-from car_racing import REPORT
-from car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, SkipPenalty,
+from keras_dqn.car_racing import REPORT
+from keras_dqn.car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, SkipPenalty,
                                 gas_weights, learn_reward, make_car_env, visited_tiles)
-from car_racing.processimage import BAR_ROWS, LUMA, grass_mask, processimage
-from car_racing.settings import FAST, PRESET as CAR
+from keras_dqn.car_racing.processimage import BAR_ROWS, LUMA, grass_mask, processimage
+from keras_dqn.car_racing.settings import FAST, PRESET as CAR
 from tests.conftest import ROOT, run_here, training_parts
 from tests.test_cli import assert_user_error
 
@@ -76,7 +76,7 @@ def test_action_tables_are_appendix_b():
 
 
 def test_gas_biased_exploration_frequencies(tiny_config):
-    from agent import Agent
+    from keras_dqn.agent import Agent
     weights = gas_weights(CAR, 5)
     assert weights[1] == pytest.approx(15 / 19)  # [0, 1, 0] weighs 15, the other four 1
     twelve = gas_weights(CAR.replace(car_actions=12), 12)
@@ -92,7 +92,7 @@ def test_gas_biased_exploration_frequencies(tiny_config):
 
 
 def test_network_is_appendix_c():
-    from network import DeepQNetwork
+    from keras_dqn.network import DeepQNetwork
     net = DeepQNetwork(5, learning_rate=CAR.learning_rate, input_dimension=(3, 96, 96),
                        batch_size=64, discount_factor=0.95, config=CAR,
                        builders=REPORT.networks)
@@ -169,7 +169,7 @@ def test_a_learn_penalty_reaches_its_lane_through_a_vector_env():
     read back per lane as the loop reads them: on a step, and on an episode's last step."""
     import gymnasium as gym
     from gymnasium.vector import AutoresetMode, SyncVectorEnv
-    from lanes import _lane_info
+    from keras_dqn.lanes import _lane_info
 
     class Marked(gym.Wrapper):  # lane 1 marks every step; CartPole ends soon on action 0
         def __init__(self, env, lane):
@@ -222,7 +222,7 @@ def test_the_replay_holds_the_increment_and_the_log_the_raw_score(tmp_path):
     """Through the real loop (one env): every stored reward is the env's, plus 0.2 x the step
     in the episode where the env paid a tile, less the skip penalty where a corner was cut
     (two are, by hand); each logged score is the env's own sum."""
-    import training
+    from keras_dqn import training
     config = CAR.replace(num_envs=1, seed=0, memory_size=2000, learn_start=2000, eval_every=0,
                          plot_every=0, tensorboard=False, checkpoint_every=10 ** 9,
                          skip_penalty=50.0)
@@ -284,7 +284,7 @@ def test_results_and_resume(car_run, tmp_path):
 def test_a_checkpoint_from_before_the_mask_setting_loads_with_the_bar_black(car_run, tmp_path):
     import shutil
     import h5py
-    import checkpoint
+    from keras_dqn import checkpoint
     path = shutil.copy(car_run[0] / "checkpoint.h5", tmp_path / "old.h5")
     with h5py.File(path, "a") as handle:  # as runs saved it before the setting existed
         group = handle[checkpoint.GROUP]
@@ -325,8 +325,8 @@ def test_a_car_refusal_from_a_fresh_process_is_one_line_and_exit_2():
 
 
 def test_best_by_avg100_keeps_best_h5_instead_of_the_evaluations_best():
-    import callbacks
-    from car_racing.best import KeepBestAverage, callbacks as car_callbacks
+    from keras_dqn import callbacks
+    from keras_dqn.car_racing.best import KeepBestAverage, callbacks as car_callbacks
     standard = callbacks.standard(CAR, eval_env=(None, None))
     chosen = car_callbacks(CAR, standard)
     evaluations = next(c for c in chosen if isinstance(c, callbacks.Evaluations))
@@ -337,7 +337,7 @@ def test_best_by_avg100_keeps_best_h5_instead_of_the_evaluations_best():
 
 
 def test_the_comparison_plots_by_episode_or_by_agent_steps(car_run, tmp_path, monkeypatch):
-    from car_racing.plot import average_curve
+    from keras_dqn.car_racing.plot import average_curve
     run_dir, _ = car_run
     rows = list(csv.DictReader(open(run_dir / "log.csv")))
     episodes, average = average_curve(run_dir)
@@ -347,7 +347,7 @@ def test_the_comparison_plots_by_episode_or_by_agent_steps(car_run, tmp_path, mo
     assert average[-1] == pytest.approx(np.mean([float(r["score"]) for r in rows][-100:]))
     assert list(same) == list(average)
     import car_racing.__main__ as command
-    from car_racing import plot
+    from keras_dqn.car_racing import plot
     axes = []
     monkeypatch.setattr(plot.plt, "close", lambda fig: axes.extend(fig.axes))  # keep the figure
     out = tmp_path / "compare.png"
@@ -360,7 +360,7 @@ def test_the_comparison_plots_by_episode_or_by_agent_steps(car_run, tmp_path, mo
 
 def test_the_fast_preset_keeps_the_report_and_changes_only_its_levers():
     from dataclasses import asdict
-    from car_racing.settings import FAST, PRESETS
+    from keras_dqn.car_racing.settings import FAST, PRESETS
     assert PRESETS["car_racing"] is CAR and PRESETS["car_racing_fast"] is FAST
     faithful, fast = asdict(CAR), asdict(FAST)
     changed = {name for name in faithful if faithful[name] != fast[name]}

@@ -6,9 +6,9 @@ import h5py
 import numpy as np
 import pytest
 
-import checkpoint
-from config import VERSION
-from errors import UserError
+from keras_dqn import checkpoint
+from keras_dqn.config import VERSION
+from keras_dqn.errors import UserError
 from tests.conftest import make_agent, trained_agent
 
 
@@ -59,8 +59,8 @@ def test_plain_keras_loads_the_checkpoint_without_project_code(tmp_path, tiny_co
 
 def test_a_crash_mid_save_keeps_the_old_checkpoint_and_its_replay(tmp_path, tiny_config,
                                                                    monkeypatch, capsys):
-    import callbacks
-    from run_folder import Run
+    from keras_dqn import callbacks
+    from keras_dqn.run_folder import Run
     agent = trained_agent(tiny_config)
     path = checkpoint.save(tmp_path / "checkpoint.h5", agent, {"episode": 1}, with_replay=True)
     before = path.read_bytes()
@@ -146,8 +146,8 @@ def test_the_module_allowlist_matches_whole_module_names(module, refused):
 
 def test_the_best_so_far_rises_only_once_its_file_is_written(tmp_path, tiny_config, monkeypatch,
                                                              capsys):
-    from callbacks import keep_if_best
-    from run_folder import Run
+    from keras_dqn.callbacks import keep_if_best
+    from keras_dqn.run_folder import Run
     agent = trained_agent(tiny_config)
     run = Run(tmp_path)
 
@@ -166,7 +166,7 @@ def test_the_best_so_far_rises_only_once_its_file_is_written(tmp_path, tiny_conf
 def test_the_log_rewrite_on_resume_is_atomic(tmp_path, monkeypatch):
     import csv
 
-    import run_folder
+    from keras_dqn import run_folder
     log = tmp_path / "log.csv"
     rows = "".join(f"{i},{10 * i},10,1.0,0.5,0.1,{i},1.0,{i}\n" for i in range(1, 6))
     log.write_text(",".join(run_folder.LOG_FIELDS) + "\n" + rows)

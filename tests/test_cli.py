@@ -194,8 +194,8 @@ def test_a_repeated_sigterm_still_saves_a_checkpoint_and_exits_0(tmp_path):
 def test_video_without_its_encoder_is_a_user_error(monkeypatch):
     import sys
 
-    import video
-    from errors import UserError
+    from keras_dqn import video
+    from keras_dqn.errors import UserError
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # as if the extra were missing
     with pytest.raises(UserError, match=r"--video needs imageio-ffmpeg: pip install -e "):
         video.check_available()
@@ -216,11 +216,11 @@ def test_a_refused_start_leaves_no_run_folder(tmp_path):
 
 
 def test_a_network_keras_refuses_is_one_line_naming_the_settings():
-    import cli
-    from car_racing import REPORT
-    from car_racing.settings import PRESET
-    from errors import UserError
-    from preprocessing import FramePipeline
+    from keras_dqn import cli
+    from keras_dqn.car_racing import REPORT
+    from keras_dqn.car_racing.settings import PRESET
+    from keras_dqn.errors import UserError
+    from keras_dqn.preprocessing import FramePipeline
     too_small = FramePipeline(None, 3, (20, 20), "uint8")  # car_cnn's pools need 96x96
     with pytest.raises(UserError, match=r"network=car_cnn cannot be built for states "
                                         r"\(3, 20, 20\).*check network"):
@@ -334,7 +334,7 @@ def test_nature_preset_builds_and_steps(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     summary = json.loads(result.stdout.strip().splitlines()[-1])
     assert summary["steps"] == 150 and summary["training_count"] == (150 - 100) // 4 + 1
-    import checkpoint
+    from keras_dqn import checkpoint
     _, settings = checkpoint.inspect(tmp_path / "checkpoint.h5")
     assert (settings.env_id, settings.loss, settings.life_loss_terminal) == (
         "ALE/MsPacman-v5", "huber", True)
@@ -389,7 +389,7 @@ def recorded_frames(path):
 def training_videos(run_dir):
     """{episode number: frames} of the run's train-episode-K.mp4 files, and its log's
     {episode: steps}."""
-    import plotting
+    from keras_dqn import plotting
     files = {int(p.stem.rsplit("-", 1)[1]): recorded_frames(p)
              for p in (run_dir / "videos").glob("train-episode-*.mp4")}
     steps = {int(r["episode"]): int(r["episode_steps"]) for r in plotting.read_log(run_dir / "log.csv")}
@@ -474,7 +474,7 @@ def test_a_final_test_on_the_thesis_alias_id_ends_cleanly(tmp_path):
 
 
 def test_help_lists_every_preset_with_its_line():
-    from config import PRESET_NOTES
+    from keras_dqn.config import PRESET_NOTES
     result = run_here("--help")
     assert result.returncode == 0
     for name, note in [*PRESET_NOTES.items(), ("car_racing", "report 003"),

@@ -7,11 +7,11 @@ from dataclasses import fields
 
 import pytest
 
-import checkpoint
-import config as config_module
-from car_racing.settings import PRESET as CAR, CarConfig
-from config import Config, apply_overrides, preset
-from errors import UserError
+from keras_dqn import checkpoint
+from keras_dqn import config as config_module
+from keras_dqn.car_racing.settings import PRESET as CAR, CarConfig
+from keras_dqn.config import Config, apply_overrides, preset
+from keras_dqn.errors import UserError
 from tests.conftest import make_agent, trained_agent
 
 UNSET = ("seed", "crop_top", "crop_bottom", "eval_episodes", "max_steps", "lr_decay_steps")
@@ -74,8 +74,8 @@ def test_the_settings_a_checkpoint_fixes_are_marked_on_their_fields():
 
 
 def test_the_thesis_constructors_read_their_defaults_from_the_config(tiny_config):
-    from agent import Agent
-    from network import DeepQNetwork
+    from keras_dqn.agent import Agent
+    from keras_dqn.network import DeepQNetwork
     for cls in (Agent, DeepQNetwork):
         defaults = {name: p.default for name, p in inspect.signature(cls).parameters.items()}
         for name in ("learning_rate", "batch_size", "discount_factor", "input_dimension"):
@@ -155,7 +155,7 @@ def test_a_report_checkpoint_needs_its_report(tmp_path, tiny_config):
 
 @pytest.mark.parametrize("name", [*config_module.PRESETS, "car_racing", "car_racing_fast"])
 def test_show_lists_every_setting_with_a_value_that_set_reads_back_as_it_is(name):
-    from car_racing.settings import PRESETS as CAR_PRESETS
+    from keras_dqn.car_racing.settings import PRESETS as CAR_PRESETS
     config = CAR_PRESETS[name] if name in CAR_PRESETS else preset(name)
     lines = config_module.show(config, name).splitlines()
     assert len(lines) == 1 + len(fields(config))

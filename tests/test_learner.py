@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-import training
-from callbacks import save_checkpoint
+from keras_dqn import training
+from keras_dqn.callbacks import save_checkpoint
 from conftest import make_agent, training_parts
-from config import preset
+from keras_dqn.config import preset
 
 
 def cartpole(**changes):
@@ -58,8 +58,8 @@ def fill(agent, count=200):
 
 
 def test_a_checkpoint_waits_for_the_burst_in_flight(tmp_path):
-    import checkpoint
-    from run_folder import Run
+    from keras_dqn import checkpoint
+    from keras_dqn.run_folder import Run
     config = cartpole(learner_thread=True, batch_size=32)
     agent = make_agent(config)
     fill(agent)
@@ -105,8 +105,8 @@ def test_the_agent_acts_on_the_weights_from_before_the_burst_in_flight():
 
 
 def test_a_non_finite_loss_in_the_thread_is_raised_before_a_checkpoint_saves(tmp_path):
-    from errors import TrainingError
-    from run_folder import Run
+    from keras_dqn.errors import TrainingError
+    from keras_dqn.run_folder import Run
     config = cartpole(learner_thread=True)
     agent = make_agent(config)
     states = np.zeros((8, 4), np.float32)
@@ -119,8 +119,8 @@ def test_a_non_finite_loss_in_the_thread_is_raised_before_a_checkpoint_saves(tmp
 
 
 def test_a_periodic_checkpoint_gives_the_burst_in_flight_its_losses_first(tmp_path):
-    from callbacks import Checkpoints
-    from report import clipped_reward
+    from keras_dqn.callbacks import Checkpoints
+    from keras_dqn.report import clipped_reward
     config = cartpole(learner_thread=True)
     agent, lanes, run = training_parts(config, tmp_path / "run")
     loop = training.Loop(agent, lanes, config, run, training.Budget(steps=1), [],

@@ -4,8 +4,8 @@ import keras
 import numpy as np
 import pytest
 
-from config import preset
-from network import DeepQNetwork
+from keras_dqn.config import preset
+from keras_dqn.network import DeepQNetwork
 
 # Columns of the thesis's table 2.3 (actions Up, Down, Left, Right).
 Q_1000 = [-0.1, 0.75, -0.34, 0.6]
@@ -164,13 +164,13 @@ def test_the_fused_optimizer_update_equals_keras_own(monkeypatch):
 def test_the_layers_before_the_first_conv_in_xla_train_as_keras_runs_them(report, monkeypatch):
     """The learner's split model (the transpose and scaling as one XLA kernel, the rest as it
     is) takes the same steps as the whole Keras model, Double DQN's next-state passes too."""
-    from network import split_at_first_conv
+    from keras_dqn.network import split_at_first_conv
     rng = np.random.default_rng(0)
     if report == "thesis":
         config, shape, builders = preset("thesis").replace(double_dqn=True), (4, 84, 84), None
     else:
-        import car_racing
-        from car_racing.settings import FAST
+        from keras_dqn import car_racing
+        from keras_dqn.car_racing.settings import FAST
         config, shape = FAST.replace(precision="float32"), (3, 96, 96)
         builders = {"car_cnn": car_racing.car_cnn}
     sample = (rng.integers(0, 256, (8, *shape), dtype=np.uint8), rng.integers(0, 5, 8),
@@ -189,6 +189,6 @@ def test_the_layers_before_the_first_conv_in_xla_train_as_keras_runs_them(report
         losses.append([net.train(sample) for _ in range(3)])
         weights.append(net.model.get_weights())
         assert all(not np.allclose(a, b) for a, b in zip(weights[-1], start))  # it trained
-    assert losses[0] == pytest.approx(losses[1], rel=1e-5)
+    np.testing.assert_allclose(np.ravel(losses[0]), np.ravel(losses[1]), rtol=1e-5)
     for a, b in zip(*weights):
-        assert a == pytest.approx(b, abs=1e-5)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)

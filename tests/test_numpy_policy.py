@@ -5,12 +5,12 @@ import keras
 import numpy as np
 import pytest
 
-import network
-import numpy_policy
-from car_racing import car_cnn
-from car_racing.settings import PRESET as CAR
-from config import preset
-from network import DeepQNetwork
+from keras_dqn import network
+from keras_dqn import numpy_policy
+from keras_dqn.car_racing import car_cnn
+from keras_dqn.car_racing.settings import PRESET as CAR
+from keras_dqn.config import preset
+from keras_dqn.network import DeepQNetwork
 
 RNG = np.random.default_rng(0)
 

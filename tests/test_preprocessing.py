@@ -1,10 +1,10 @@
 import gymnasium as gym
 import numpy as np
 
-import environment
-from config import preset
-from errors import UserError
-from preprocessing import preprocess, shift
+from keras_dqn import environment
+from keras_dqn.config import preset
+from keras_dqn.errors import UserError
+from keras_dqn.preprocessing import preprocess, shift
 
 
 def ms_pacman_frame():

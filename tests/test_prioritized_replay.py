@@ -6,12 +6,12 @@ import json
 import numpy as np
 import pytest
 
-import checkpoint
-from agent import Agent
-from config import UserError, preset
-from network import DeepQNetwork
-from replay_memory import PrioritizedReplayMemory
-from sum_tree import SumTree
+from keras_dqn import checkpoint
+from keras_dqn.agent import Agent
+from keras_dqn.config import UserError, preset
+from keras_dqn.network import DeepQNetwork
+from keras_dqn.replay_memory import PrioritizedReplayMemory
+from keras_dqn.sum_tree import SumTree
 from tests.conftest import run_main, started
 
 

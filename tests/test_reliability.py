@@ -8,7 +8,7 @@ import subprocess
 import sys
 import time
 
-import checkpoint
+from keras_dqn import checkpoint
 from tests.conftest import ROOT, run_here, run_main
 
 TRAIN = ["--config", "cartpole", "--seed", "0", "--steps", "100000", "--set", "tensorboard=0",
@@ -80,7 +80,8 @@ def test_ctrl_c_during_an_evaluation_checkpoints_and_exits_0(tmp_path):
 PLOT_THEN_SIGTERM = r"""
 import os, signal, sys
 sys.path.insert(0, sys.argv[1])
-import main, plotting
+import main
+from keras_dqn import plotting
 drawn, calls = plotting.plot_run, []
 
 def plot_run(run_dir):
@@ -135,14 +136,14 @@ sys.argv = [os.path.join(root, "main.py")] + sys.argv[3:]
 
 class InterruptAtImport:
     def find_spec(self, name, path=None, target=None):
-        if name == "cli":
+        if name == "keras_dqn.cli":
             os.kill(os.getpid(), signal.SIGINT)
         return None
 
 if where == "import":
     sys.meta_path.insert(0, InterruptAtImport())
 else:
-    import plotting
+    from keras_dqn import plotting
     reading = plotting.read_log
     def read_log(path):
         os.kill(os.getpid(), signal.SIGINT)
@@ -153,7 +154,7 @@ runpy.run_path(sys.argv[0], run_name="__main__")
 
 
 def test_ctrl_c_during_the_plot_command_is_one_line_and_exit_130(tmp_path):
-    import run_folder
+    from keras_dqn import run_folder
     rows = "".join(f"{i},{10 * i},10,{i % 50},0.5,0.1,{i},20.0,{i}\n" for i in range(1, 1001))
     (tmp_path / "log.csv").write_text(",".join(run_folder.LOG_FIELDS) + "\n" + rows)
     for where, line in [("plot", "plot stopped (interrupted)"),

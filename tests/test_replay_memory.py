@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from replay_memory import ReplayMemory
+from keras_dqn.replay_memory import ReplayMemory
 
 
 def frame(value):
@@ -98,7 +98,7 @@ def test_state_dict_round_trip():
 
 def test_lanes_keep_interleaved_episodes_apart():
     """Two envs stepping in turn: each lane's stacks hold only its own episode's frames."""
-    from replay_memory import MultiLaneMemory
+    from keras_dqn.replay_memory import MultiLaneMemory
     mem = MultiLaneMemory(32, (2, 2), np.uint8, 3, np.random.default_rng(0), lanes=2)
     mem.lane(0).start_episode(frame(10))
     mem.lane(1).start_episode(frame(100))

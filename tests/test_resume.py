@@ -7,11 +7,11 @@ import sys
 import numpy as np
 import pytest
 
-import checkpoint
-import environment
-import plotting
-import resume
-from config import preset
+from keras_dqn import checkpoint
+from keras_dqn import environment
+from keras_dqn import plotting
+from keras_dqn import resume
+from keras_dqn.config import preset
 from tests.conftest import ROOT, run_main, started
 
 

@@ -82,7 +82,7 @@ def test_without_ray_it_names_the_extra_to_install(tmp_path):
 
 
 def plan(**given):
-    from sweep.plan import plan as make
+    from keras_dqn.sweep.plan import plan as make
     args = Namespace(**{**dict(config="cartpole", env=None, grid=[], samples=0, seeds=1, seed=0,
                                steps=100, set=[], cpus_per_trial=None), **given})
     return make(args, {}, "thesis", "main", at_once=1)
@@ -212,7 +212,7 @@ def test_ctrl_c_stops_a_sweep_its_running_trial_checkpoints_and_resume_finishes_
 
 def test_a_trial_stopped_before_its_first_checkpoint_starts_again_and_keeps_what_it_left(
         tmp_path):
-    from sweep.trial import attempt_argv
+    from keras_dqn.sweep.trial import attempt_argv
     folder = tmp_path / "000_x_seed=0"
     folder.mkdir()
     (folder / "log.csv").write_text("episode\n")
@@ -230,7 +230,7 @@ def test_a_trial_stopped_before_its_first_checkpoint_starts_again_and_keeps_what
 
 
 def test_repeated_grid_and_set_flags_add_up():
-    from sweep.command import parse_args
+    from keras_dqn.sweep.command import parse_args
     args = parse_args(["--grid", "a=1,2", "--set", "x=1", "--grid", "b=3", "--set", "y=2"],
                       "thesis", "main.py sweep")
     assert args.grid == ["a=1,2", "b=3"] and args.set == ["x=1", "y=2"]

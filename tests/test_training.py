@@ -4,10 +4,10 @@ import csv
 import numpy as np
 import pytest
 
-import callbacks
-import evaluation
-import training
-from config import preset
+from keras_dqn import callbacks
+from keras_dqn import evaluation
+from keras_dqn import training
+from keras_dqn.config import preset
 from tests.conftest import run_here, training_parts
 
 
@@ -184,7 +184,7 @@ def test_tensorboard_holds_the_scalars_the_readme_lists(tmp_path):
 def test_a_training_fault_still_writes_every_buffered_scalar(tmp_path):
     """A loss that explodes when learning starts (step 300) ends `train` with a TrainingError;
     the scalars of the episodes before it are in the event file at once, not at exit."""
-    from errors import TrainingError
+    from keras_dqn.errors import TrainingError
     config = preset("cartpole").replace(hidden_units=(8,), seed=0, learn_start=300,
                                         learning_rate=1e30, tensorboard=True, plot_every=0)
     agent, lanes, run = training_parts(config, tmp_path)

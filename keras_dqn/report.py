@@ -11,9 +11,9 @@ from typing import Callable
 
 import numpy as np
 
-import config
-import environment
-from errors import UserError
+from keras_dqn import config
+from keras_dqn import environment
+from keras_dqn.errors import UserError
 
 
 def uniform_exploration(config, total_action):

@@ -1,7 +1,7 @@
 """Report 003's best network: RUN/best.h5 by the 100-episode training average (best_by=avg100)."""
 import numpy as np
 
-from callbacks import Callback, Evaluations, keep_if_best
+from keras_dqn.callbacks import Callback, Evaluations, keep_if_best
 
 
 class KeepBestAverage(Callback):

@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from errors import check_losses
+from keras_dqn.errors import check_losses
 
 
 class LearnerThread:

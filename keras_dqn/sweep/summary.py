@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sweep.trial import OUTPUT, RESULT
+from keras_dqn.sweep.trial import OUTPUT, RESULT
 
 COLUMNS = ("configuration", "seeds", "final test", "best evaluation", "steps",
            "wall time per trial")
@@ -78,7 +78,7 @@ def table(rows):
 def write_summary(sweep_dir, state):
     """The table (printed, and SWEEP/summary.csv) and the comparison figure of the finished
     trials; returns the figure's path (None when no finished trial logged an episode)."""
-    import plotting
+    from keras_dqn import plotting
     rows = summary_rows(sweep_dir, state)
     with open(Path(sweep_dir) / "summary.csv", "w", newline="") as handle:
         writer = csv.DictWriter(handle, list(rows[0]))

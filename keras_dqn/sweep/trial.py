@@ -11,10 +11,10 @@ import sys
 import time
 from pathlib import Path
 
-from sweep.plan import read_state, write_json
+from keras_dqn.sweep.plan import read_state, write_json
 
 RESULT, OUTPUT, LOCK, ATTEMPTS = "result.json", "output.log", "trial.lock", "attempts.json"
-PROJECT = Path(__file__).resolve().parents[1]
+PROJECT = Path(__file__).resolve().parents[2]  # the folder holding keras_dqn/
 
 
 class TrialFailed(Exception):

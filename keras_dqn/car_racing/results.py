@@ -13,15 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
-import cli
-from errors import UserError
-from evaluation import describe
+from keras_dqn import cli
+from keras_dqn.car_racing.plot import test_figures
+from keras_dqn.errors import UserError
+from keras_dqn.evaluation import describe
 
-from car_racing.plot import test_figures
 
-
-def parse_args(argv):
-    parser = argparse.ArgumentParser(prog="python -m car_racing results", description=__doc__)
+def parse_args(argv, prog="python -m car_racing"):
+    parser = argparse.ArgumentParser(prog=f"{prog} results", description=__doc__)
     parser.add_argument("--load", required=True, help="checkpoint .h5 to test")
     parser.add_argument("--episodes", type=int, default=100, help="test episodes (default 100)")
     parser.add_argument("--last", type=int, default=0,
@@ -34,7 +33,7 @@ def parse_args(argv):
                         help="change evaluation settings, e.g. epsilon_test=0.05")
 
     def error(message):
-        raise UserError(f"{message} (see python -m car_racing results --help)")
+        raise UserError(f"{message} (see {prog} results --help)")
     parser.error = error
     args = parser.parse_args(argv)
     if args.episodes <= 0:
@@ -46,9 +45,9 @@ def parse_args(argv):
     return args
 
 
-def results(argv, reports):
+def results(argv, reports, prog="python -m car_racing"):
     """The test of --load's checkpoint; `reports` are the reports its settings may name."""
-    args = parse_args(argv)
+    args = parse_args(argv, prog)
     out = Path(args.out) if args.out else Path(args.load).parent
     result, config = cli.evaluate_checkpoint(args, args.episodes, reports, "car_racing")
     if not result["complete"]:  # a part of the test is not the test: nothing is written

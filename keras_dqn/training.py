@@ -9,10 +9,10 @@ from dataclasses import dataclass
 import numpy as np
 from PIL import Image
 
-import callbacks as callbacks_module
-import resume
-from errors import SecondInterrupt, check_losses
-from report import clipped_reward
+from keras_dqn import callbacks as callbacks_module
+from keras_dqn import resume
+from keras_dqn.errors import SecondInterrupt, check_losses
+from keras_dqn.report import clipped_reward
 
 
 class StopFlag:

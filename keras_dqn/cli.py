@@ -18,18 +18,18 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 
-import callbacks
-import checkpoint
-import environment
-import evaluation
-import plotting
-import report as reports_module
-import training
-import video
-from config import apply_overrides, show
-from errors import SecondInterrupt, TrainingError, UserError
-from lanes import Lanes
-from run_folder import Run
+from keras_dqn import callbacks
+from keras_dqn import checkpoint
+from keras_dqn import environment
+from keras_dqn import evaluation
+from keras_dqn import plotting
+from keras_dqn import report as reports_module
+from keras_dqn import training
+from keras_dqn import video
+from keras_dqn.config import apply_overrides, show
+from keras_dqn.errors import SecondInterrupt, TrainingError, UserError
+from keras_dqn.lanes import Lanes
+from keras_dqn.run_folder import Run
 
 STOPPED = 130  # exit code of a test that a signal cut short: its figures are not a result
 
@@ -219,7 +219,7 @@ def build_agent(report, config, pipeline, total_action, observation_space=None):
     TensorFlow is imported here, quietly, and seeded."""
     tf = quiet_tensorflow()
     import keras
-    from agent import Agent  # imports TensorFlow: only once the settings are known good
+    from keras_dqn.agent import Agent  # imports TensorFlow: only once the settings are known good
     keras.utils.set_random_seed(config.seed)
     if config.deterministic:
         tf.config.experimental.enable_op_determinism()

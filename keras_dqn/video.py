@@ -19,7 +19,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from errors import UserError
+from keras_dqn.errors import UserError
 
 
 def check_available():

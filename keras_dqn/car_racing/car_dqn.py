@@ -9,11 +9,11 @@ from functools import partial
 import gymnasium as gym
 import numpy as np
 
-from environment import ActionRepeat
-from preprocessing import FramePipeline
-from report import clipped_reward
+from keras_dqn.environment import ActionRepeat
+from keras_dqn.preprocessing import FramePipeline
+from keras_dqn.report import clipped_reward
 
-from car_racing.processimage import processimage
+from keras_dqn.car_racing.processimage import processimage
 
 # (steering, gas, brake); steering -1 is left. Appendix B, in the report's order.
 ALL_ACTIONS = np.array([[s, g, b] for s in (-1, 0, 1) for g in (1, 0) for b in (0.5, 0)],

@@ -13,11 +13,11 @@ import time
 
 import numpy as np
 
-import checkpoint
-import plotting
-import resume
-import video
-from evaluation import describe, evaluate
+from keras_dqn import checkpoint
+from keras_dqn import plotting
+from keras_dqn import resume
+from keras_dqn import video
+from keras_dqn.evaluation import describe, evaluate
 
 
 class Callback:

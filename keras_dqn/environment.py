@@ -10,8 +10,8 @@ import re
 import gymnasium as gym
 import numpy as np
 
-from errors import UserError
-from preprocessing import GAME_CROPS, FramePipeline, preprocess, vector_frame
+from keras_dqn.errors import UserError
+from keras_dqn.preprocessing import GAME_CROPS, FramePipeline, preprocess, vector_frame
 
 _DETERMINISTIC_V4 = re.compile(r"^(?P<game>[A-Za-z]+)Deterministic-v4$")
 

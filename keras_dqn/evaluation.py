@@ -3,7 +3,7 @@ scores say (or that a stop cut the test short, so they say nothing); and the pro
 ran under, in words."""
 import numpy as np
 
-from environment import Watchdog, find_wrapper, frames_per_step
+from keras_dqn.environment import Watchdog, find_wrapper, frames_per_step
 
 
 def evaluate(agent, env, pipeline, episodes=None, frames=None, stop=None, seed=None):

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-import environment
-import report as reports_module
-from config import apply_overrides, unknown_setting
-from errors import UserError
+from keras_dqn import environment
+from keras_dqn import report as reports_module
+from keras_dqn.config import apply_overrides, unknown_setting
+from keras_dqn.errors import UserError
 
 FORMAT = 1
 STATE = "sweep.json"
@@ -162,7 +162,7 @@ def check_envs(report, configs, at_once):
     """Each distinct env the trials make is made once here, so what a run refuses about it
     (no discrete actions, a setting for another kind of env, no bounds to normalise by) is
     refused now; the replay memories of the trials that run at once must fit in memory."""
-    import cli
+    from keras_dqn import cli
     seen, largest = set(), 0
     for config in configs:
         key = (config.env_id, config.repeat_action_probability, config.action_repeat,

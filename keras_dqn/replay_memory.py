@@ -10,7 +10,7 @@ the real next state while a terminal one does not.
 """
 import numpy as np
 
-from sum_tree import SumTree
+from keras_dqn.sum_tree import SumTree
 
 
 class ReplayMemory:

@@ -9,7 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from plotting import read_log, running_average  # noqa: E402
+from keras_dqn.plotting import read_log, running_average  # noqa: E402
 
 AVERAGE_WINDOW = 100
 SOLVED = 900  # CarRacing's threshold: a 100-episode average of 900

@@ -3,8 +3,8 @@ and its preset (appendix D)."""
 from dataclasses import dataclass
 from typing import ClassVar
 
-from config import Config, setting
-from errors import UserError
+from keras_dqn.config import Config, setting
+from keras_dqn.errors import UserError
 
 CAR_FRAME = 96  # CarRacing's state_pixels, fed as they are
 

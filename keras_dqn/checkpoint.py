@@ -24,9 +24,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-import report as reports_module
-from config import VERSION, upgrade_settings
-from errors import UserError
+from keras_dqn import report as reports_module
+from keras_dqn.config import VERSION, upgrade_settings
+from keras_dqn.errors import UserError
 
 GROUP = "dqn_agent"
 FORMAT = 3  # written; 3: settings name their report and leave unset values None

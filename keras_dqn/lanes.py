@@ -39,7 +39,7 @@ def _make(make_env, config, video=None):
     if video is None:
         return make_env(config)
     env, pipeline = make_env(config, render_mode="rgb_array")
-    import video as video_module
+    from keras_dqn import video as video_module
     return video_module.EpisodeVideo(env, video["folder"], "train", every=video["every"],
                                      start=video["start"], hold=True), pipeline
 

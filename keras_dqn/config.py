@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import ClassVar
 
-from errors import UserError
+from keras_dqn.errors import UserError
 
 VERSION = "0.2.0"
 

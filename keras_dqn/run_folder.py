@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-import checkpoint
-import plotting
+from keras_dqn import checkpoint
+from keras_dqn import plotting
 
 LOG_FIELDS = ["episode", "steps", "episode_steps", "score", "epsilon", "loss", "training_count",
               "avg100", "wall_time"]

@@ -10,10 +10,10 @@ import sys
 import time
 from pathlib import Path
 
-from errors import UserError
-from sweep.plan import STATE, plan, read_state, write_json
-from sweep.summary import describe_trial, finished, write_summary
-from sweep.trial import PROJECT, holder, trial_lock, tune_trial
+from keras_dqn.errors import UserError
+from keras_dqn.sweep.plan import STATE, plan, read_state, write_json
+from keras_dqn.sweep.summary import describe_trial, finished, write_summary
+from keras_dqn.sweep.trial import PROJECT, holder, trial_lock, tune_trial
 
 NO_RAY = ("sweeps run on Ray Tune, which is not installed here: pip install -e \".[sweep]\" "
           "(or pip install \"ray[tune]\")")
@@ -192,12 +192,12 @@ def sweep_lock(sweep_dir, fresh):
         handle.close()
 
 
-def command(argv, reports, default_preset="thesis", module="main"):
+def command(argv, reports, default_preset="thesis", module="keras_dqn", prog="main.py sweep"):
     """`main.py sweep ...`: plan the trials (or read them back with --resume), play the
     unfinished ones on Ray Tune, then print and write the summary. Exit 0 when every trial
-    finished, 1 when one did not, 130 when interrupted."""
-    prog = "main.py" if module == "main" else f"python -m {module}"
-    args = parse_args(argv, default_preset, f"{prog} sweep")
+    finished, 1 when one did not, 130 when interrupted. Each trial is `python -m MODULE`;
+    `prog` is the command the user typed, for the help and the line on how to go on."""
+    args = parse_args(argv, default_preset, prog)
     fresh = not args.resume
     if fresh:
         cpus = args.cpus_per_trial or 1
@@ -247,14 +247,14 @@ def finish(sweep_dir, state, prog, interrupted):
         return 0
     why = "stopped (interrupted)" if interrupted else "did not finish every trial"
     print(f"sweep {why}: {len(left)} of {len(state['trials'])} trials unfinished; go on with: "
-          f"{prog if prog != 'main.py' else 'python main.py'} sweep --resume {sweep_dir}",
+          f"{'python ' + prog if prog.startswith('main.py') else prog} --resume {sweep_dir}",
           file=sys.stderr)
     return 130 if interrupted else 1
 
 
-def main(argv, reports, default_preset, module):
-    """`MODULE sweep ARGV` as `main.py` and `python -m car_racing` dispatch it: a user mistake
-    one line and exit 2, as every command here."""
-    import cli
-    return cli.guarded(lambda: command(argv, reports, default_preset, module),
+def main(argv, reports, default_preset, module, prog):
+    """`PROG ARGV` as `main.py sweep` and `python -m car_racing sweep` dispatch it: a user
+    mistake one line and exit 2, as every command here."""
+    from keras_dqn import cli
+    return cli.guarded(lambda: command(argv, reports, default_preset, module, prog),
                        "sweep stopped during start-up (interrupted)")

@@ -4,7 +4,7 @@
     python main.py sweep --config cartpole_zoo --samples 8 --grid learning_rate=log:1e-4..1e-2
     python main.py sweep --resume SWEEP_DIR
 
-Each trial is an ordinary run (`python -m main ARGS`, a process of its own) in its own folder
+Each trial is an ordinary run (`python -m keras_dqn ARGS`, a process of its own) in its own folder
 under the sweep folder, so any trial can be resumed, evaluated or plotted with the usual
 commands. Ray Tune places the trials: on this machine by default (Ray started inside this
 process, as many at once as the cores allow), or on a running cluster with --address. The
@@ -15,4 +15,4 @@ each from its own checkpoint.
 table and the figure, `command` is the command line and the Ray driver. Neither Ray nor
 TensorFlow is imported before the arguments are known good.
 """
-from sweep.command import command, main  # noqa: F401
+from keras_dqn.sweep.command import command, main  # noqa: F401

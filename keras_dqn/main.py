@@ -1,0 +1,35 @@
+"""The command: `python main.py ...` in a checkout, `keras-dqn ...` (or `python -m keras_dqn`)
+in an installed copy. `cli.py` is the training command line; this adds `sweep` and the report
+packages it knows."""
+import importlib
+import sys
+
+# The report packages this command knows, by report name: each is imported only when its
+# preset is named (`--config car_racing`) or its checkpoint loaded, so the core never
+# imports a report and a report never imports this file.
+REPORT_PACKAGES = {"car_racing": "keras_dqn.car_racing"}
+
+
+def _lazy(package):
+    return lambda: importlib.import_module(package).REPORT
+
+
+REPORTS = {name: _lazy(package) for name, package in REPORT_PACKAGES.items()}
+
+
+def main(argv=None, prog="main.py"):
+    argv = sys.argv[1:] if argv is None else argv
+    try:  # Ctrl-C while the imports run (seconds on a slow machine) is one line too
+        from keras_dqn import cli
+    except KeyboardInterrupt:
+        print("stopped during start-up (interrupted); nothing was written", file=sys.stderr)
+        return 130
+    if argv[:1] == ["sweep"]:  # Ray Tune plays the trials, each `python -m keras_dqn ...`
+        from keras_dqn import sweep
+        return sweep.main(argv[1:], REPORTS, "thesis", "keras_dqn", f"{prog} sweep")
+    return cli.main(argv, REPORTS, prog=prog)
+
+
+def console():
+    """`keras-dqn ...`: the installed copy's `python main.py ...`."""
+    return main(prog="keras-dqn")

@@ -1,0 +1,444 @@
+"""`DeepQNetwork`: the thesis's network class (chapter 5.2), done with compiled TensorFlow steps.
+
+`train` is one `tf.function` for the whole minibatch (targets, loss, gradient step; repeated
+`epochs` times on the same batch as in the thesis's case B) instead of the thesis's per-sample
+`predict` loop and `model.fit`. `predict` is a compiled forward pass, never `model.predict`.
+Frames enter the model as uint8; the scaling to [0, 1] is a layer of the saved model.
+"""
+import keras
+import numpy as np
+import tensorflow as tf
+from keras import layers
+
+from keras_dqn import augmentation
+from keras_dqn.config import Config
+from keras_dqn.errors import UserError
+from keras_dqn.numpy_policy import NumpyPolicy, single_threaded_blas
+
+
+def thesis_cnn(inputs, config):
+    """Figure 5.3-5.5: Conv 32 8x8/4, Conv 64 4x4/2, Conv 64 3x3/1, Dense 512 (ReLU)."""
+    x = inputs
+    if len(inputs.shape) == 4:  # the thesis's (frames, rows, cols): channels-last is faster on CPU
+        x = layers.Permute((2, 3, 1), name="channels_last")(x)
+    else:
+        x = layers.Reshape((*inputs.shape[1:], 1), name="one_channel")(x)
+    x = layers.Rescaling(1.0 / 255.0, name="scale")(x)
+    init = keras.initializers.VarianceScaling(scale=2.0)
+    for filters, kernel, stride in ((32, 8, 4), (64, 4, 2), (64, 3, 1)):
+        x = layers.Conv2D(filters, kernel, strides=stride, activation="relu",
+                          padding=config.conv_padding, kernel_initializer=init)(x)
+    x = layers.Flatten()(x)
+    for units in config.hidden_units:
+        x = layers.Dense(units, activation="relu", kernel_initializer=init)(x)
+    return x
+
+
+def dense_initializers(config, fan_in):
+    """initializer=torch draws kernel and bias from U(+-1/sqrt(fan_in)), PyTorch's nn.Linear
+    default (what SB3's networks start from); glorot is Keras's default with zero biases."""
+    if config.initializer != "torch":
+        return {}
+    bound = 1.0 / np.sqrt(fan_in)
+    return {"kernel_initializer": keras.initializers.VarianceScaling(1 / 3, "fan_in", "uniform"),
+            "bias_initializer": keras.initializers.RandomUniform(-bound, bound)}
+
+
+def mlp(inputs, config):
+    x = layers.Flatten()(inputs) if len(inputs.shape) > 2 else inputs
+    for i, units in enumerate(config.hidden_units):
+        x = layers.Dense(units, activation="relu", name=f"hidden_{i}",
+                         **dense_initializers(config, x.shape[-1]))(x)
+    return x
+
+
+# builders `(inputs, config) -> last hidden tensor` by the setting `network`; a report hands
+# its own to DeepQNetwork (`builders`)
+BUILDERS = {"thesis_cnn": thesis_cnn, "mlp": mlp}
+
+
+def compute_precision(setting):
+    """precision=auto: mixed_bfloat16 where the hardware multiplies in bfloat16 (a GPU of
+    compute capability 8.0 or later; a CPU with AMX or AVX512-BF16), float32 elsewhere."""
+    if setting != "auto":
+        return setting
+    return "mixed_bfloat16" if has_bfloat16() else "float32"
+
+
+def has_bfloat16():
+    gpus = tf.config.list_physical_devices("GPU")
+    if gpus:
+        details = tf.config.experimental.get_device_details(gpus[0])
+        return tuple(details.get("compute_capability", (0, 0))) >= (8, 0)
+    return bool(cpu_flags() & {"amx_bf16", "avx512_bf16"})
+
+
+def cpu_flags():
+    """The CPU's feature flags as Linux lists them; none elsewhere (float32 is then kept)."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            lines = [line for line in info if line.startswith("flags")]
+    except OSError:
+        return set()
+    return set(lines[0].split(":", 1)[1].split()) if lines else set()
+
+
+def input_normalization(inputs, bounds):
+    """A Normalization layer mapping the observation box [low, high] to [-1, 1], so the saved
+    model takes raw observations (fixed mean and variance: no weights, no adapt())."""
+    low, high = (np.asarray(b, dtype=np.float64).reshape(inputs.shape[1:]) for b in bounds)
+    return layers.Normalization(mean=(low + high) / 2, variance=((high - low) / 2) ** 2,
+                                name="normalize")(inputs)
+
+
+def regularizer(config):
+    return keras.regularizers.L2(config.l2_regularization) if config.l2_regularization else None
+
+
+def q_head(x, total_action, config):
+    """Q-values from the last hidden layer: plain, or dueling (Wang et al. 2016) built from
+    standard layers only, so the saved model loads without this project's code."""
+    dense = dict(dtype="float32", kernel_regularizer=regularizer(config),
+                 **dense_initializers(config, x.shape[-1]))
+    if not config.dueling:
+        return layers.Dense(total_action, name="q_values", **dense)(x)
+    value = layers.Dense(1, name="value", **dense)(x)
+    advantage = layers.Dense(total_action, name="advantage", **dense)(x)
+    mean_advantage = layers.GlobalAveragePooling1D(name="mean_advantage")(
+        layers.Reshape((total_action, 1))(advantage))
+    centred = layers.Subtract(name="centred_advantage")([advantage, mean_advantage])
+    return layers.Add(name="q_values")([value, centred])
+
+
+# layers that only move or scale the frames: the ones the learner may run in XLA
+LAYOUT_LAYERS = (layers.InputLayer, layers.Permute, layers.Reshape, layers.Rescaling)
+
+
+def split_at_first_conv(model):
+    """(prefix, body) of `model` cut at the input of its first convolution, when only layout
+    and scaling layers come before it; else None. The body shares the model's layers, so its
+    weights and losses are the model's."""
+    convs = [layer for layer in model.layers if isinstance(layer, layers.Conv2D)]
+    if not convs:
+        return None
+    before = model.layers[:model.layers.index(convs[0])]
+    if len(before) < 2 or not all(isinstance(layer, LAYOUT_LAYERS) for layer in before):
+        return None
+    try:
+        return keras.Model(model.input, convs[0].input), keras.Model(convs[0].input, model.output)
+    except ValueError:  # a branch that bypasses the first conv
+        return None
+
+
+class DeepQNetwork:
+    fuse_update = True  # the optimizer's update as one XLA kernel (bench_learner turns it off)
+    xla_prefix = True  # the layers before the first conv as one XLA kernel (bench_learner: off)
+    call_traced = True  # train bursts call the traced function with tensors (bench_learner: off)
+
+    def __init__(self, total_action, learning_rate=None, input_dimension=None, batch_size=None,
+                 discount_factor=None, load_path=None, config=None, input_dtype="uint8",
+                 observation_bounds=None, builders=None):
+        """The thesis's arguments, each defaulting to `config`'s value; `builders` adds a
+        report's network builders to the core's."""
+        self.config = config = (config or Config()).given(
+            learning_rate=learning_rate, batch_size=batch_size, discount_factor=discount_factor)
+        self.total_action = int(total_action)
+        self.input_dimension = tuple(input_dimension or config.input_dims)
+        self.input_dtype = tf.as_dtype(input_dtype)
+        self.observation_bounds = observation_bounds
+        self.builders = {**BUILDERS, **(builders or {})}
+        if config.augment != "none" and (self.input_dtype != tf.uint8
+                                         or len(self.input_dimension) < 2):
+            raise UserError(f"augment={config.augment} moves image frames; this env's states "
+                            f"are {self.input_dtype.name} of shape {self.input_dimension}: set "
+                            f"augment=none")
+        # a target synced after every training step is the online net: one forward, no copies
+        self.target_is_online = (config.target_network and config.target_update_every == 1
+                                 and config.target_update_unit == "training_steps")
+        self.precision = compute_precision(config.precision)
+        keras.mixed_precision.set_global_policy(self.precision)
+        self.model = self.build_network()
+        self.target_model = self.build_network()
+        self.optimizer = self._make_optimizer()
+        self.optimizer.build(self.model.trainable_variables)
+        self.loss_fn = (keras.losses.Huber() if config.loss == "huber"
+                        else keras.losses.MeanSquaredError())
+        self._compile_functions()
+        if load_path is not None:
+            self.model.load_weights(load_path)
+        self.update_target()
+        self.actor = self._numpy_actor()
+        if config.reset_every:
+            self._layers_to_reset(config.reset_layers)  # a bad count fails now, not at a reset
+
+    def build_network(self):
+        inputs = keras.Input(self.input_dimension, dtype=self.input_dtype.name, name="state")
+        x = inputs
+        if self.config.normalize_inputs:
+            x = input_normalization(inputs, self.observation_bounds)
+        hidden = self.builders[self.config.network](x, self.config)
+        outputs = q_head(hidden, self.total_action, self.config)
+        return keras.Model(inputs, outputs, name="deep_q_network")
+
+    def _make_optimizer(self):
+        schedule = self.config.learning_rate
+        if self.config.lr_decay_steps is not None:  # counted in training steps (the optimizer's iterations)
+            schedule = keras.optimizers.schedules.ExponentialDecay(
+                schedule, self.config.lr_decay_steps, self.config.lr_decay_rate)
+        clip = {"global_clipnorm": self.config.grad_clip_norm} if self.config.grad_clip_norm else {}
+        options = dict(epsilon=self.config.optimizer_epsilon, **clip)
+        if self.config.optimizer == "adam":
+            return keras.optimizers.Adam(schedule, **options)
+        return keras.optimizers.RMSprop(schedule, **options)
+
+    def _compile_functions(self):
+        state = (None, None, *self.input_dimension)  # (bursts, batch, state...)
+        burst = [tf.TensorSpec(state, self.input_dtype), tf.TensorSpec((None, None), tf.int32),
+                 tf.TensorSpec((None, None), tf.float32), tf.TensorSpec(state, self.input_dtype),
+                 tf.TensorSpec((None, None), tf.float32), tf.TensorSpec((None, None), tf.float32),
+                 tf.TensorSpec((None, None, 4), tf.int32), tf.TensorSpec((None, None), tf.float32),
+                 tf.TensorSpec((), tf.int64), tf.TensorSpec((), tf.int64)]
+        self._burst = tf.function(self._train_burst, input_signature=burst,
+                                  jit_compile=self.config.jit_compile)
+        self._burst_dtypes = [spec.dtype.as_numpy_dtype for spec in burst]
+        self._burst_traced = None
+        self._forward = tf.function(lambda s: self.model(s, training=False),
+                                    input_signature=[tf.TensorSpec(state[1:], self.input_dtype)])
+        # TensorFlow's CPU transpose of a batch of stacked frames to channels-last is slow and
+        # XLA's convolutions slower still: the learner runs the layers before the first conv
+        # as one XLA kernel and the rest as they are (README, "The learner, lever by lever").
+        self._prefix, self._online, self._target = self._learner_parts()
+        self._sync = tf.function(self._assign_target)
+        # The optimizer's update is a dozen elementwise passes over every weight; XLA fuses
+        # them into one (1.5 ms of a 20 ms float32 CNN step here, 3.7 of 18 in bfloat16:
+        # bench_learner.py). The convolutions stay outside XLA, whose CPU convolutions are
+        # slow; with jit_compile the whole burst is XLA anyway.
+        apply = lambda grads: self.optimizer.apply(grads, self.model.trainable_variables)
+        fuse = self.fuse_update and not self.config.jit_compile
+        self._apply = tf.function(apply, jit_compile=True) if fuse else apply
+        # XLA makes the shift's gathers one kernel too (bench_learner.py --only atari100k)
+        shift = lambda s, s2, moves: (augmentation.shift(s, moves[:, :2]),
+                                      augmentation.shift(s2, moves[:, 2:]))
+        self._shift = tf.function(shift, jit_compile=True) if fuse else shift
+
+    def _learner_parts(self):
+        """(prefix, online body, target body) of the learner's passes: the prefix, the same
+        weightless layers in both nets, runs once per batch of states."""
+        whole_in_xla = self.config.jit_compile
+        online = split_at_first_conv(self.model) if self.xla_prefix and not whole_in_xla else None
+        if online is None:
+            return (lambda s: s), self.model, self.target_model
+        prefix, body = online
+        compiled = tf.function(lambda s: prefix(s, training=False), jit_compile=True)
+        return compiled, body, split_at_first_conv(self.target_model)[1]
+
+    def trace(self):
+        """Trace the compiled training burst and forward pass now, not inside their first call
+        (so a run's timers and its first steps measure the loop, not TensorFlow's tracing)."""
+        self._burst_traced = self._burst.get_concrete_function()
+        self._forward.get_concrete_function()
+
+    def next_values(self, next_states):
+        """The operator over the next state's Q-values: max (with Double DQN: the online net's
+        argmax, valued by the target net) or mellowmax, log(mean(exp(w q))) / w (Asadi and
+        Littman 2017). target_network=False takes them from the online net (DeepMellow), and
+        so does a target synced every training step, which holds the same weights."""
+        separate = self.config.target_network and not self.target_is_online
+        next_states = self._prefix(next_states)
+        online = self._online(next_states, training=False) if (
+            self.config.double_dqn or not separate) else None
+        next_q = self._target(next_states, training=False) if separate else online
+        if self.config.operator == "mellowmax":
+            omega = self.config.mellowmax_omega
+            count = tf.math.log(tf.cast(tf.shape(next_q)[1], next_q.dtype))
+            return (tf.reduce_logsumexp(omega * next_q, axis=1) - count) / omega
+        if self.config.double_dqn:
+            best = tf.argmax(online, axis=1, output_type=tf.int32)
+            return tf.gather(next_q, best, batch_dims=1)
+        return tf.reduce_max(next_q, axis=1)
+
+    def targets(self, rewards, next_states, terminals, discounts=None):
+        """y = r + discount * next value * (1 - terminal). The discount is gamma, or gamma^k
+        for an n-step return that ended after k steps."""
+        discounts = self.config.discount_factor if discounts is None else discounts
+        next_value = tf.cast(self.next_values(next_states), tf.float32)
+        return rewards + discounts * (1.0 - terminals) * next_value
+
+    def _gradient_steps(self, states, actions, rewards, next_states, terminals, discounts,
+                        shifts, weights):
+        """The targets of one minibatch, then `epochs` gradient steps on it (thesis case B);
+        returns the loss and the TD errors y - Q(s, a) of the last. augment=shift first moves
+        s and s' by `shifts` (augmentation.py); replay=prioritized weighs each sample's loss
+        by its importance-sampling weight."""
+        if self.config.augment == "shift":
+            states, next_states = self._shift(states, next_states, shifts)
+        y = tf.stop_gradient(self.targets(rewards, next_states, terminals, discounts))
+        loss, errors = tf.constant(0.0), tf.zeros_like(y)
+        states = self._prefix(states)
+        for _ in tf.range(self.config.epochs):
+            with tf.GradientTape() as tape:
+                q = tf.cast(tf.gather(self._online(states, training=True), actions, batch_dims=1),
+                            tf.float32)
+                if self.config.replay == "prioritized":  # the mean of the weighted losses
+                    loss = self.loss_fn(y[:, None], q[:, None], sample_weight=weights)
+                else:
+                    loss = self.loss_fn(y, q)
+                regular = self.model.losses
+                total = loss + tf.add_n(regular) if regular else loss
+            self._apply(tape.gradient(total, self.model.trainable_variables))
+            errors = y - q
+        return loss, errors
+
+    def _train_burst(self, states, actions, rewards, next_states, terminals, discounts, shifts,
+                     weights, sync_every, done):
+        """K minibatches (K, B, ...) in one compiled call; the target syncs inside the graph every
+        `sync_every` training steps (0 = never), counted from `done` steps already taken.
+        Returns the K losses and the (K, B) TD errors."""
+        count = tf.shape(actions)[0]
+        losses = tf.TensorArray(tf.float32, size=count)
+        errors = tf.TensorArray(tf.float32, size=count)
+        for k in tf.range(count):
+            loss, error = self._gradient_steps(
+                states[k], actions[k], rewards[k], next_states[k], terminals[k], discounts[k],
+                shifts[k], weights[k])
+            losses, errors = losses.write(k, loss), errors.write(k, error)
+            if sync_every > 0 and (done + tf.cast(k, tf.int64) + 1) % sync_every == 0:
+                self._assign_target()
+        return losses.stack(), errors.stack()
+
+    def _assign_target(self):
+        for target, online in zip(self.target_model.variables, self.model.variables):
+            target.assign(online)
+
+    def train(self, batch, minibatches=1, done=0):
+        """Gradient steps in one compiled call: `batch` is (states, actions, rewards,
+        next_states, terminals[, discounts[, shifts[, weights]]]) holding `minibatches`
+        minibatches one after the other (shifts: augment=shift's moves of s and s',
+        augmentation.py; weights: replay=prioritized's importance-sampling weights), trained
+        in turn (each `epochs` times). When target_update_unit counts training steps, the
+        target syncs inside the graph every target_update_every of them, counted from `done`
+        already taken. Returns the losses, one per minibatch."""
+        losses, _ = self.train_burst(batch, minibatches, done)
+        self.weights_updated()
+        return losses
+
+    def train_burst(self, batch, minibatches=1, done=0):
+        """`train` without telling the actor (the learner thread tells it when it joins);
+        returns the losses and the TD errors, one row of them per minibatch."""
+        states, actions, rewards, next_states, terminals = (
+            np.asarray(part).reshape(minibatches, -1, *np.shape(part)[1:]) for part in batch[:5])
+        discounts = (np.asarray(batch[5]).reshape(minibatches, -1) if len(batch) > 5
+                     else np.full(actions.shape, self.config.discount_factor, np.float32))
+        shifts = (np.asarray(batch[6], np.int32).reshape(minibatches, -1, 4) if len(batch) > 6
+                  else np.zeros((*actions.shape, 4), np.int32))
+        weights = (np.asarray(batch[7], np.float32).reshape(minibatches, -1) if len(batch) > 7
+                   else np.ones(actions.shape, np.float32))
+        inputs = (states, actions, rewards, next_states, terminals, discounts, shifts, weights,
+                  self._sync_every(), done)
+        if self._burst_traced is None:
+            self.trace()
+        # The traced function called with tensors: tf.function's own binding and casting of
+        # ten NumPy arguments cost as much as an MLP's step (bench_learner.py, "cartpole MLP")
+        parts = [np.asarray(part, dtype) for part, dtype in zip(inputs, self._burst_dtypes)]
+        if self.call_traced:
+            losses, errors = self._burst_traced(*map(tf.constant, parts))
+        else:
+            losses, errors = self._burst(*parts)
+        return losses.numpy(), errors.numpy()
+
+    def _sync_every(self):
+        config = self.config
+        counts_training = config.target_network and config.target_update_unit == "training_steps"
+        return config.target_update_every if counts_training and not self.target_is_online else 0
+
+    def target_weights(self):
+        """The target network's weights (the online net's when the target is synced every
+        training step and so never copied)."""
+        return (self.model if self.target_is_online else self.target_model).get_weights()
+
+    def predict(self, state):
+        """Q-values for one state (shape input_dimension) or a batch of them."""
+        state = np.asarray(state)
+        single = state.ndim == len(self.input_dimension)
+        batch = state[None] if single else state
+        q = self.actor(batch) if self.actor is not None else self._forward(batch).numpy()
+        return q[0] if single else q
+
+    def reset_last_layers(self, count, seed=None):
+        """The primacy-bias reset (Nikishin et al. 2022): the last `count` layers drawn afresh
+        from their initializers, their optimizer moments zeroed, a separate target given the
+        same weights. Returns the reset layers' names."""
+        rng = np.random.default_rng(seed)
+        reset = self._layers_to_reset(count)
+        for layer in reset:
+            for variable, initializer in ((layer.kernel, layer.kernel_initializer),
+                                          (layer.bias, layer.bias_initializer)):
+                settings = initializer.get_config()
+                if "seed" in settings:  # a random one (Zeros has no seed)
+                    settings["seed"] = int(rng.integers(2 ** 31))
+                fresh = type(initializer).from_config(settings)
+                variable.assign(fresh(variable.shape, variable.dtype))
+                _zero_moments(self.optimizer, variable)
+        if self.config.target_network and not self.target_is_online:
+            for layer, twin in zip(self.model.layers, self.target_model.layers):
+                if layer in reset:
+                    twin.set_weights(layer.get_weights())
+        self.weights_updated()
+        return [layer.name for layer in reset]
+
+    def _layers_to_reset(self, count):
+        """The last `count` layers with weights (the Q head, plain or dueling's two streams, as
+        one), or a one-line error when the network has fewer or one cannot be drawn afresh."""
+        weighted = [layer for layer in self.model.layers if layer.weights]
+        head = [layer for layer in weighted if layer.name in ("q_values", "value", "advantage")]
+        groups = [head] + [[layer] for layer in reversed(weighted) if layer not in head]
+        if count > len(groups):
+            raise UserError(f"reset_layers={count}: this network has {len(groups)} layers "
+                            f"with weights; set reset_layers to at most {len(groups)}")
+        chosen = [layer for group in groups[:count] for layer in group]
+        for layer in chosen:
+            if not hasattr(layer, "kernel_initializer") or getattr(layer, "bias", None) is None:
+                raise UserError(f"reset_layers={count} reaches layer {layer.name!r} "
+                                f"({type(layer).__name__}), which a reset cannot redraw: "
+                                f"set reset_layers lower")
+        return chosen
+
+    def update_target(self):
+        self._sync()
+        self.weights_changed = False
+
+    def sync_if_changed(self):
+        """update_target unless the online net is unchanged since the last sync (an env-step
+        interval shorter than the training interval would copy the same weights again)."""
+        if self.weights_changed:
+            self.update_target()
+
+    def set_weights(self, weights):
+        """The online network's weights (and the NumPy actor's copy of them)."""
+        self.model.set_weights(weights)
+        self.weights_updated()
+
+    def weights_updated(self):
+        self.weights_changed = True
+        if self.actor is not None:
+            self.actor.stale = True
+
+    def _numpy_actor(self):
+        """Acting in NumPy (numpy_policy.py) on a CPU-only machine; on a GPU the compiled
+        forward pass, which runs where the weights are."""
+        if tf.config.list_physical_devices("GPU"):
+            return None
+        actor = NumpyPolicy.for_model(self.model, self.config.dueling)
+        if actor is not None:
+            single_threaded_blas()
+        return actor
+
+
+def _zero_moments(optimizer, variable):
+    """Zero what the optimizer keeps for `variable` (Adam's moments, RMSprop's average). Keras
+    has no public handle on one variable's slots; these are its optimizers' own lists."""
+    index = optimizer._get_variable_index(variable)
+    for name in ("_momentums", "_velocities", "_average_gradients", "_velocity_hats"):
+        slots = getattr(optimizer, name, None)
+        if slots:
+            slots[index].assign(tf.zeros_like(slots[index]))

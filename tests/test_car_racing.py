@@ -346,12 +346,12 @@ def test_the_comparison_plots_by_episode_or_by_agent_steps(car_run, tmp_path, mo
     assert list(steps) == [int(r["steps"]) for r in rows] and steps[-1] > len(rows)
     assert average[-1] == pytest.approx(np.mean([float(r["score"]) for r in rows][-100:]))
     assert list(same) == list(average)
-    import car_racing.__main__ as command
     from keras_dqn.car_racing import plot
+    from keras_dqn.car_racing.__main__ import plot as plot_command
     axes = []
     monkeypatch.setattr(plot.plt, "close", lambda fig: axes.extend(fig.axes))  # keep the figure
     out = tmp_path / "compare.png"
-    assert command.plot([str(run_dir), str(run_dir), "--by", "steps", "--out", str(out)]) == 0
+    assert plot_command([str(run_dir), str(run_dir), "--by", "steps", "--out", str(out)]) == 0
     compare = next(ax for ax in axes if ax.get_xlabel() == "agent steps")
     assert list(compare.lines[0].get_xdata()) == list(steps) and out.stat().st_size > 0
     assert "give two or more" in run_here("plot", run_dir, "--by", "steps",

@@ -192,3 +192,52 @@ def test_the_markers_pick_the_tensorflow_build_of_each_platform():
                     "Linux x86-64": {"tensorflow-cpu", "tensorflow[and-cuda]"}}[platform]
         assert builds == expected, platform
     assert Marker('sys_platform == "linux"').evaluate(cases["Linux x86-64"])
+
+
+STAND_IN = {"tensorflow-cpu": "cpu", "tensorflow": "gpu"}  # both write tensorflow/
+
+
+def stand_in_wheel(folder, name, build):
+    """A tiny wheel named as a TensorFlow build, whose tensorflow/__init__.py says which."""
+    dist, version = name.replace("-", "_"), "99.0"
+    info = f"{dist}-{version}.dist-info"
+    files = {"tensorflow/__init__.py": f"BUILD = {build!r}\n",
+             f"{info}/METADATA": f"Metadata-Version: 2.1\nName: {name}\nVersion: {version}\n"
+                                 "Provides-Extra: and-cuda\n",
+             f"{info}/WHEEL": "Wheel-Version: 1.0\nGenerator: test\nRoot-Is-Purelib: true\n"
+                              "Tag: py3-none-any\n"}
+    with zipfile.ZipFile(folder / f"{dist}-{version}-py3-none-any.whl", "w") as wheel:
+        for path, text in files.items():
+            wheel.writestr(path, text)
+        wheel.writestr(f"{info}/RECORD", "".join(f"{p},,\n" for p in [*files, f"{info}/RECORD"]))
+
+
+def test_the_gpu_extra_leaves_the_gpu_build_in_place(tmp_path):
+    """`.[gpu]` on Linux installs `tensorflow[and-cuda]` beside the base's `tensorflow-cpu`;
+    both write the folder tensorflow/, so the GPU build is in use only if pip installs it
+    last. Checked with stand-in wheels of the same names and setup.cfg's own TensorFlow lines,
+    installed by this pip (which orders ties by name, tensorflow-cpu first)."""
+    pytest.importorskip("setuptools")
+    wheels, project = tmp_path / "wheels", tmp_path / "project"
+    wheels.mkdir()
+    for name, build in STAND_IN.items():
+        stand_in_wheel(wheels, name, build)
+    linux = marker_environment(PLATFORMS["Linux x86-64"][0])
+    lines = [r for r in requirements(linux) if r.name in STAND_IN]
+    base = [str(r) for r in lines if r.name == "tensorflow-cpu"]
+    gpu = [str(r) for r in lines if r.name == "tensorflow"]
+    assert base and gpu, lines
+    (project / "stand_in").mkdir(parents=True)
+    (project / "stand_in" / "__init__.py").write_text("")
+    (project / "setup.py").write_text(
+        "from setuptools import setup\n"
+        f"setup(name='stand-in', version='1', packages=['stand_in'], install_requires={base!r},"
+        f" extras_require={{'gpu': {gpu!r}}})\n")
+    target = tmp_path / "site"
+    installed = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-index", "--find-links", str(wheels),
+         "--no-build-isolation", "--disable-pip-version-check", "--target", str(target),
+         "--isolated", f"{project}[gpu]"], capture_output=True, text=True, timeout=300)
+    assert installed.returncode == 0, installed.stdout[-2000:] + installed.stderr[-2000:]
+    assert (target / "tensorflow" / "__init__.py").read_text() == "BUILD = 'gpu'\n", \
+        installed.stdout[-2000:]

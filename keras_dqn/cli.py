@@ -29,7 +29,7 @@ from keras_dqn import video
 from keras_dqn.config import apply_overrides, show
 from keras_dqn.errors import SecondInterrupt, TrainingError, UserError
 from keras_dqn.lanes import Lanes
-from keras_dqn.run_folder import Run
+from keras_dqn.run_folder import Run, sole_writer
 
 STOPPED = 130  # exit code of a test that a signal cut short: its figures are not a result
 
@@ -55,7 +55,7 @@ def parse_args(argv, prog="main.py", epilog=None, reports=None, default_preset="
     parser.add_argument("--run-dir", help="run folder (default checkpoints/<env>-<time>, or the "
                                           "checkpoint's folder with --load)")
     parser.add_argument("--load", help="checkpoint .h5 to resume (or to evaluate)")
-    parser.add_argument("--evaluate", type=int, default=0, metavar="N",
+    parser.add_argument("--evaluate", type=int, metavar="N",
                         help="play N test episodes with --load's checkpoint and exit")
     parser.add_argument("--json", action="store_true", help="last stdout line: a JSON summary")
     parser.add_argument("--video", action="store_true", help="record games as mp4: evaluations, the test, and every video_every-th training game")
@@ -66,12 +66,14 @@ def parse_args(argv, prog="main.py", epilog=None, reports=None, default_preset="
         raise UserError(f"{message} (see {prog} --help)")
     parser.error = error
     args = parser.parse_args(argv)
-    for name in ("steps", "episodes", "evaluate"):
+    for name in ("steps", "episodes"):
         if getattr(args, name) < 0:
             raise UserError(f"--{name} {getattr(args, name)}: must not be negative")
+    if args.evaluate is not None and args.evaluate < 1:
+        raise UserError(f"--evaluate {args.evaluate}: the test episodes to play, at least 1")
     if args.steps and args.episodes:
         raise UserError("give --steps or --episodes, not both")
-    if args.evaluate and not args.load:
+    if args.evaluate is not None and not args.load:
         raise UserError("--evaluate needs --load PATH: the checkpoint to test")
     return args
 
@@ -122,16 +124,19 @@ def check_run_dir(args, run_dir):
                     f"--run-dir")
 
 
-def writable_run_dir(args, config, training=True):
+def run_dir_of(args, config):
+    """--run-dir, or --load's folder, or a new checkpoints/<env>-<time>."""
     if args.run_dir:
-        run_dir = Path(args.run_dir)
-    elif args.load:
-        run_dir = Path(args.load).parent
-    else:
-        slug = config.env_id.replace("/", "_")
-        run_dir = Path("checkpoints") / f"{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
-    if training:
-        check_run_dir(args, run_dir)
+        return Path(args.run_dir)
+    if args.load:
+        return Path(args.load).parent
+    slug = config.env_id.replace("/", "_")
+    return Path("checkpoints") / f"{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def writable_run_dir(args, config):
+    """The folder a test's videos go to (training holds its folder with `sole_writer`)."""
+    run_dir = run_dir_of(args, config)
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=run_dir):
@@ -140,18 +145,6 @@ def writable_run_dir(args, config, training=True):
         raise UserError(f"run folder {run_dir} is not writable ({error.strerror}); "
                         f"choose another with --run-dir") from None
     return run_dir
-
-
-@contextlib.contextmanager
-def removed_if_refused(run_dir):
-    """A start that is refused or interrupted leaves no empty run folder behind."""
-    empty_before = not any(run_dir.iterdir())
-    try:
-        yield
-    except (UserError, KeyboardInterrupt):
-        if empty_before and not any(run_dir.iterdir()):
-            run_dir.rmdir()
-        raise
 
 
 def available_memory():
@@ -289,7 +282,7 @@ def evaluate_checkpoint(args, episodes, reports, default_preset="thesis"):
     """--load's checkpoint played for `episodes` test episodes: (result dict, config)."""
     report, config, meta = resolve_config(args, reports, default_preset)
     check_video(args)
-    run_dir = writable_run_dir(args, config, training=False) if args.video else None
+    run_dir = writable_run_dir(args, config) if args.video else None
     print_note(config)
     env, pipeline = evaluation_env(report, config, run_dir, args.video, prefix="test")
     try:
@@ -315,17 +308,28 @@ def evaluate_command(args, reports, default_preset):
 
 def run(args, reports, default_preset="thesis"):
     """Train (fresh or resumed) as the arguments say, then the final test when it is due."""
-    if args.evaluate:
+    if args.evaluate is not None:
         return evaluate_command(args, reports, default_preset)
     if args.show:
         return show_command(args, reports, default_preset)
-    report, config, meta = resolve_config(args, reports, default_preset)
-    check_video(args, config)
-    print_note(config)
-    run_dir = writable_run_dir(args, config)
-    with removed_if_refused(run_dir):
-        lanes = Lanes(config, report.make_env, training_video(args, config, run_dir, meta))
-        agent = prepared_agent(args, report, config, meta, lanes, lanes.pipeline)
+    named = args.run_dir or (args.load and Path(args.load).parent)
+    with contextlib.ExitStack() as held:
+        if named:  # held before the checkpoint is read or the folder checked: no other writer
+            held.enter_context(sole_writer(named))
+        report, config, meta = resolve_config(args, reports, default_preset)
+        check_video(args, config)
+        print_note(config)
+        run_dir = run_dir_of(args, config)
+        check_run_dir(args, run_dir)
+        if not named:
+            held.enter_context(sole_writer(run_dir))
+        return train_in(run_dir, args, report, config, meta)
+
+
+def train_in(run_dir, args, report, config, meta):
+    """The training run in `run_dir` (this process its one writer), then its final test."""
+    lanes = Lanes(config, report.make_env, training_video(args, config, run_dir, meta))
+    agent = prepared_agent(args, report, config, meta, lanes, lanes.pipeline)
     stop = training.StopFlag().install()
     print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
           f"{config.num_envs} env{'s' if config.num_envs > 1 else ''}, "

@@ -3,6 +3,7 @@
 The folder holds `log.csv` (a row per episode), `checkpoint.h5` (+ replay), the best files,
 the plots, `preprocessed.png` and TensorBoard scalars.
 """
+import contextlib
 import csv
 import math
 import os
@@ -13,6 +14,9 @@ import numpy as np
 
 from keras_dqn import checkpoint
 from keras_dqn import plotting
+from keras_dqn.errors import UserError
+
+WRITER = "writer.pid"  # names the process that holds the folder, while it holds it
 
 LOG_FIELDS = ["episode", "steps", "episode_steps", "score", "epsilon", "loss", "training_count",
               "avg100", "wall_time"]
@@ -88,6 +92,73 @@ class Run:
             self.log_file.close()
         if self.writer is not None:
             self.writer.close()
+
+
+@contextlib.contextmanager
+def sole_writer(run_dir):
+    """Held while this process writes `run_dir`, from before it reads or checks anything there
+    until its last write: another process asking for the folder meanwhile gets one line naming
+    the holder. The lock is an flock on the folder itself, which the OS drops when its holder
+    dies, however it dies (kill -9 included); RUN/writer.pid names the holder while it runs.
+    A start that is refused or interrupted leaves no folder it made behind. Where the OS has
+    no flock (Windows), one writer a folder is left to the user."""
+    run_dir = Path(run_dir)
+    made = not run_dir.exists()
+    handle = None
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        handle = _lock(run_dir)
+        (run_dir / WRITER).write_text(f"{os.getpid()}\n")
+    except OSError as error:  # read-only, or a full disk
+        _release(run_dir, handle, made)
+        raise UserError(f"run folder {run_dir} is not writable ({error.strerror}); choose "
+                        f"another with --run-dir") from None
+    except UserError:
+        _release(run_dir, None, made)
+        raise
+    try:
+        yield run_dir
+    except (UserError, KeyboardInterrupt):
+        _release(run_dir, handle, made)
+        handle = None
+        raise
+    finally:
+        _release(run_dir, handle, made=False)
+
+
+def _release(run_dir, handle, made):
+    """The lock given up (the holder's name with it); the folder removed if this process made
+    it and nothing else is in it."""
+    if handle is not None:
+        with contextlib.suppress(OSError):
+            (run_dir / WRITER).unlink()
+        os.close(handle)
+    if made and run_dir.is_dir() and not any(run_dir.iterdir()):
+        run_dir.rmdir()
+
+
+def _lock(run_dir):
+    """A descriptor of `run_dir` holding its exclusive flock, or None where flock is missing;
+    UserError when another process holds it."""
+    try:
+        import fcntl
+    except ImportError:
+        return None
+    handle = os.open(run_dir, os.O_RDONLY)
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(handle)
+        try:
+            holder = f"pid {int((run_dir / WRITER).read_text())}"
+        except (OSError, ValueError):
+            holder = "its pid not yet written"
+        raise UserError(f"{run_dir} is being written by another process ({holder}); wait for "
+                        f"it to end, or choose another --run-dir") from None
+    except OSError:  # a file system without flock (some network mounts): go on unlocked
+        os.close(handle)
+        return None
+    return handle
 
 
 def _torn_tail(path):

@@ -134,6 +134,16 @@ def test_evaluate_json_and_plot_command(cartpole_run):
     assert_user_error(run_here("plot", run_dir / "nothing"), "no log.csv")
 
 
+def test_evaluate_0_is_refused_and_trains_nothing(cartpole_run):
+    """`--evaluate 0` asks for no test: refused, where it once read as "not given" and went
+    on to train and overwrite the checkpoint."""
+    run_dir, _ = cartpole_run
+    saved = (run_dir / "checkpoint.h5").read_bytes()
+    assert_user_error(run_here("--load", run_dir / "checkpoint.h5", "--evaluate", "0"),
+                      "--evaluate 0: the test episodes to play, at least 1")
+    assert (run_dir / "checkpoint.h5").read_bytes() == saved
+
+
 def test_checkpoint_of_another_env_is_refused(cartpole_run):
     run_dir, _ = cartpole_run
     assert_user_error(run_here("--load", run_dir / "checkpoint.h5", "--env", "Acrobot-v1",

@@ -9,7 +9,7 @@ import sys
 import time
 
 from keras_dqn import checkpoint
-from tests.conftest import ROOT, run_here, run_main
+from tests.conftest import ROOT, Running, run_here, run_main
 
 TRAIN = ["--config", "cartpole", "--seed", "0", "--steps", "100000", "--set", "tensorboard=0",
          "checkpoint_every=150", "plot_every=5"]
@@ -164,3 +164,28 @@ def test_ctrl_c_during_the_plot_command_is_one_line_and_exit_130(tmp_path):
         assert process.returncode == 130, (where, process.stderr[-2000:])
         assert process.stderr.strip().splitlines() == [line], where
         assert not list(tmp_path.glob("*.png")), where  # stopped before drawing anything
+
+
+def test_one_writer_per_run_folder_and_kill_9_frees_it(tmp_path):
+    """While a run trains in a folder, a fresh start there and a resume of it are refused with
+    one line naming the folder and the trainer's pid, before they read or write anything; a
+    kill -9 of the trainer frees the folder (the OS drops its lock) for the next resume."""
+    first = run_here("--config", "cartpole", "--seed", "0", "--steps", "300", "--run-dir",
+                     tmp_path, "--set", "tensorboard=0")
+    assert first.returncode == 0, first.stderr[-2000:]
+    trainer = Running("--load", tmp_path / "checkpoint.h5", "--steps", "1000000", "--set",
+                      "plot_every=0", "checkpoint_every=200")
+    trainer.wait_for("Eps: ")
+    assert (tmp_path / "writer.pid").read_text().split() == [str(trainer.process.pid)]
+    for args in (["--config", "cartpole", "--run-dir", tmp_path, "--steps", "10"],
+                 ["--load", tmp_path / "checkpoint.h5", "--steps", "10"]):
+        refused = run_here(*args)
+        assert refused.returncode == 2, refused.stderr[-2000:]
+        assert refused.stderr.strip().splitlines() == [
+            f"error: {tmp_path} is being written by another process (pid "
+            f"{trainer.process.pid}); wait for it to end, or choose another --run-dir"]
+    trainer.send(signal.SIGKILL)
+    trainer.finish()
+    resumed = run_here("--load", tmp_path / "checkpoint.h5", "--steps", "50", "--json")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert not (tmp_path / "writer.pid").exists()  # the resume's own, removed as it ended

@@ -25,6 +25,8 @@ def main(path):
         return 0
     changed = [f"  {name} {version} (last tested {tested.get(name, 'not at all')})"
                for name, version in sorted(resolved.items()) if tested.get(name) != version]
+    changed += [f"  {name} not installed (last tested {version})"
+                for name, version in sorted(tested.items()) if name not in resolved]
     print(f"resolved {len(resolved)} packages; {len(changed)} differ from {path}"
           + (":" if changed else ""))
     for line in changed:

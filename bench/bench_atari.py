@@ -94,7 +94,8 @@ print(json.dumps({"loop": loop, "bytes": per_transition(model.replay_buffer),
 FORWARD_CODE = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
-import numpy as np, cli
+import numpy as np
+from keras_dqn import cli
 from keras_dqn.config import preset
 from keras_dqn.report import CORE
 from keras_dqn.preprocessing import FramePipeline

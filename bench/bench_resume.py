@@ -17,7 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from keras_dqn import checkpoint  # noqa: E402
-from tests.test_reliability import RESUMABLE, log_without_times  # noqa: E402
+from tests.test_resume import RESUMABLE, log_without_times  # noqa: E402
 
 PACMAN = ["--set", "tensorboard=0", "deterministic=1", "plot_every=0", "memory_size=400",
           "learn_start=100", "checkpoint_every=250", "max_steps=800", "eval_every=400",

@@ -18,9 +18,8 @@ if ! sees_gpu "$PY"; then
     VENV=bench/.gpu-venv
     if [ ! -x "$VENV/bin/python" ]; then
         python3 -m venv "$VENV"
-        timeout 900 "$VENV/bin/pip" install -q --disable-pip-version-check -e ".[test]"
-        "$VENV/bin/pip" uninstall -q -y tensorflow-cpu
-        timeout 900 "$VENV/bin/pip" install -q --disable-pip-version-check "tensorflow[and-cuda]"
+        # the README's GPU install: tensorflow[and-cuda] beside tensorflow-cpu, pip putting it last
+        timeout 1800 "$VENV/bin/pip" install -q --disable-pip-version-check -e ".[test,gpu]"
     fi
     PY="$VENV/bin/python"
     sees_gpu "$PY" || { echo "no GPU visible to TensorFlow: nothing to check" >&2; exit 1; }

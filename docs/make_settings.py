@@ -27,7 +27,7 @@ its checkpoint's value.
 
 def allowed(meta):
     """The limits `--set` checks, as a reader would write them."""
-    parts = []
+    parts = ["0 \\| 1"] if meta["kind"] is bool else []
     if meta["choices"]:
         parts.append(" \\| ".join(_shown(c) for c in meta["choices"]))
     for key, sign in (("minimum", "≥"), ("above", ">"), ("maximum", "≤"), ("below", "<")):
@@ -79,5 +79,5 @@ def page():
 
 
 if __name__ == "__main__":
-    PAGE.write_text(page())
+    PAGE.write_text(page(), encoding="utf-8", newline="\n")
     print(PAGE)

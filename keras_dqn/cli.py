@@ -26,7 +26,7 @@ from keras_dqn import plotting
 from keras_dqn import report as reports_module
 from keras_dqn import training
 from keras_dqn import video
-from keras_dqn.config import apply_overrides, show
+from keras_dqn.config import VERSION, apply_overrides, show
 from keras_dqn.errors import SecondInterrupt, TrainingError, UserError
 from keras_dqn.lanes import Lanes
 from keras_dqn.run_folder import Run, sole_writer
@@ -35,14 +35,15 @@ STOPPED = 130  # exit code of a test that a signal cut short: its figures are no
 
 
 def parse_args(argv, prog="main.py", epilog=None, reports=None, default_preset="thesis"):
-    subcommands = ("Subcommands: `main.py plot RUN_DIR` redraws a run's plots; `main.py sweep "
-                   "--help`: many configurations and seeds on Ray Tune.")
+    subcommands = (f"Subcommands: `{prog} plot RUN_DIR` redraws a run's plots; `{prog} sweep "
+                   f"--help`: many configurations and seeds on Ray Tune.")
     presets = reports_module.presets_help(reports or {}) if {"-h", "--help"} & set(argv) else ""
     parser = argparse.ArgumentParser(
         prog=prog, description="Deep Q-Network training on Gymnasium environments.",
         epilog=f"presets (--config NAME; --config NAME --show lists its settings):\n{presets}"
                f"\n\n{epilog or subcommands}",
         formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"keras-dqn {VERSION}")
     parser.add_argument("--env", help="Gymnasium id (default: the preset's, the thesis's "
                                       "MsPacmanDeterministic-v4)")
     parser.add_argument("--config", help=f"preset (default {default_preset}; listed below)")
@@ -148,6 +149,8 @@ def writable_run_dir(args, config):
 
 
 def available_memory():
+    """Bytes of memory free now, or None where the OS does not say (macOS has no
+    SC_AVPHYS_PAGES, Windows no sysconf): the memory check is then skipped, not failed."""
     try:
         with open("/proc/meminfo") as handle:
             for line in handle:
@@ -155,7 +158,10 @@ def available_memory():
                     return int(line.split()[1]) * 1024
     except OSError:
         pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
 
 
 def replay_bytes(config, pipeline):
@@ -173,7 +179,7 @@ def check_memory(config, pipeline):
     per = needed / config.memory_size
     print(f"replay memory: {config.memory_size:,} transitions, {needed / 1e9:.3g} GB "
           f"({per:,.0f} bytes each)", flush=True)
-    if needed > free:
+    if free is not None and needed > free:
         raise UserError(f"replay memory needs {needed / 1e9:.2f} GB but only {free / 1e9:.2f} GB "
                         f"is free; lower memory_size (--set memory_size=...)")
 
@@ -423,7 +429,7 @@ def final_test(report, agent, config, run_dir, record, summary, stop):
     return result
 
 
-def plot_command(argv):
+def plot_command(argv, prog="main.py"):
     """`plot RUN` redraws a run's plots; `plot RUN RUN ... [--out F]` draws several runs (seeds
     of one preset) as their mean and spread."""
     out = None
@@ -433,10 +439,10 @@ def plot_command(argv):
             raise UserError("plot --out needs a file name, e.g. --out seeds.png")
         out, argv = argv[at + 1], argv[:at] + argv[at + 2:]
     if not argv:
-        raise UserError("usage: python main.py plot RUN_DIR [RUN_DIR ...] [--out FILE]")
+        raise UserError(f"usage: {prog} plot RUN_DIR [RUN_DIR ...] [--out FILE]")
     for run_dir in argv:
         if not (Path(run_dir) / "log.csv").exists():
-            raise UserError(f"{run_dir}: no log.csv there; give a run folder made by main.py")
+            raise UserError(f"{run_dir}: no log.csv there; give a run folder made by training")
     if len(argv) == 1 and out is None:
         for path in plotting.plot_run(Path(argv[0])):
             print(path)
@@ -469,6 +475,6 @@ def main(argv=None, reports=None, prog="main.py", epilog=None, default_preset="t
     argv = sys.argv[1:] if argv is None else argv
     reports = reports or {}
     if argv and argv[0] == "plot":
-        return guarded(lambda: plot_command(argv[1:]), "plot stopped (interrupted)")
+        return guarded(lambda: plot_command(argv[1:], prog), "plot stopped (interrupted)")
     return guarded(lambda: run(parse_args(argv, prog, epilog, reports, default_preset), reports,
                                default_preset))

@@ -13,9 +13,8 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import ClassVar
 
+from keras_dqn import __version__ as VERSION  # noqa: F401  (written into each checkpoint)
 from keras_dqn.errors import UserError
-
-VERSION = "0.2.0"
 
 
 def setting(default, what, *, kind=None, choices=None, minimum=None, above=None, maximum=None,
@@ -346,7 +345,7 @@ def unknown_setting(flag, name, known):
     """The one-line error for a setting name that does not exist, with the closest names."""
     close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.6)
     hint = f"; did you mean {', '.join(close)}?" if close else ""
-    return UserError(f"{flag} {name}: unknown setting{hint} (`main.py --config PRESET --show` "
+    return UserError(f"{flag} {name}: unknown setting{hint} (`--config PRESET --show` "
                      f"lists every setting)")
 
 

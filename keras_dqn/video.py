@@ -26,7 +26,8 @@ def check_available():
     try:
         import imageio_ffmpeg  # noqa: F401
     except ImportError:
-        raise UserError("--video needs imageio-ffmpeg: pip install -e \".[video]\"") from None
+        raise UserError("--video needs imageio-ffmpeg: pip install imageio-ffmpeg (in a checkout: "
+                        "pip install -e \".[video]\")") from None
 
 
 def next_number(folder, prefix):

@@ -2,13 +2,19 @@
 the checkout's top-level files; its core imports no report package, no module imports itself
 back through others, and no core function is longer than a screen."""
 import ast
+import re
 
 import pytest
 
 from tests.conftest import ROOT
 
 PACKAGE = "keras_dqn"
-FACADES = ["main", "network", "agent", "car_racing", "car_racing.__main__"]  # the seeds' names
+# the checkout's top-level files, the seeds' names (main.py, network.py, agent.py, car_racing/)
+FACADES = sorted({p.stem for p in ROOT.glob("*.py")} - {"setup"}) + [
+    "car_racing" if p.stem == "__init__" else f"car_racing.{p.stem}"
+    for p in sorted((ROOT / "car_racing").glob("*.py"))]
+# the names the package's modules had at the top level before version 0.3
+OLD_TOP_LEVEL = {p.stem for p in (ROOT / PACKAGE).glob("*.py")} | {"sweep", "car_racing"}
 REPORTS = [f"{PACKAGE}.car_racing"]
 LONGEST = 50  # lines of a function, its docstring included
 
@@ -72,6 +78,25 @@ def test_the_core_imports_no_report_package(name):
 def test_the_package_imports_none_of_the_top_level_files(name):
     back = imports(name) & set(FACADES)
     assert not back, f"{name} imports the checkout's {sorted(back)}: point it into {PACKAGE}"
+
+
+@pytest.mark.parametrize("path", sorted(
+    str(p.relative_to(ROOT)) for folder in (PACKAGE, "bench", "tests", "docs")
+    for p in (ROOT / folder).rglob("*.py")))
+def test_no_bare_import_of_a_module_that_moved_into_the_package(path):
+    """`import cli` or `from config import ...`, in code or in a code string run by a
+    subprocess, finds nothing once the modules live in keras_dqn/ (the checkout's own top-level
+    files aside: `import main` is the thesis's main.py)."""
+    text = (ROOT / path).read_text()
+    one = r"[\w.]+(?:\s+as\s+\w+)?"
+    found = re.findall(rf"(?:^|[;\n\"']\s*)(?:import|from)\s+({one}(?:\s*,\s*{one})*)", text)
+    names = {name.split()[0] for group in found for name in re.split(r"\s*,\s*", group)}
+    stale = sorted(n for n in names if n.split(".")[0] in OLD_TOP_LEVEL and n not in FACADES)
+    assert not stale, f"{path} imports {stale} by their old top-level names: from {PACKAGE} ..."
+
+
+def test_the_facades_are_the_seeds_names():
+    assert {"main", "network", "agent", "car_racing", "car_racing.__main__"} <= set(FACADES)
 
 
 @pytest.mark.parametrize("name", FACADES)

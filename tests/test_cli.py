@@ -509,3 +509,35 @@ def test_show_prints_the_preset_with_set_applied_and_exits_0(tmp_path):
 def test_a_misspelt_preset_or_setting_gets_a_suggestion():
     assert_user_error(run_here("--config", "atari10k"), "did you mean atari100k?")
     assert_user_error(run_here("--set", "lerning_rate=1"), "did you mean learning_rate?")
+
+
+@pytest.mark.parametrize("system", ["macOS", "Windows"])
+def test_the_memory_check_is_skipped_where_the_os_does_not_say(system, monkeypatch, capsys):
+    """No /proc/meminfo on macOS and Windows; macOS's sysconf lacks SC_AVPHYS_PAGES (ValueError)
+    and Windows has no os.sysconf at all: the replay's size is still printed, and the run goes
+    on instead of failing at its first line."""
+    import builtins
+    from keras_dqn import cli
+    from keras_dqn.config import preset
+    from keras_dqn.environment import make_gym_env
+    real_open = builtins.open
+
+    def no_proc(path, *args, **kwargs):
+        if str(path).startswith("/proc/"):
+            raise FileNotFoundError(2, "No such file or directory", str(path))
+        return real_open(path, *args, **kwargs)
+    monkeypatch.setattr(builtins, "open", no_proc)
+    if system == "macOS":
+        def sysconf(name):
+            if name == "SC_AVPHYS_PAGES":
+                raise ValueError("unrecognized configuration name")
+            return 4096
+        monkeypatch.setattr(cli.os, "sysconf", sysconf)
+    else:
+        monkeypatch.delattr(cli.os, "sysconf")
+    assert cli.available_memory() is None
+    config = preset("cartpole")
+    env, pipeline = make_gym_env(config)
+    env.close()
+    cli.check_memory(config, pipeline)
+    assert "replay memory: 50,000 transitions" in capsys.readouterr().out

@@ -10,7 +10,6 @@ import zipfile
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-from packaging.markers import Marker
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 from packaging.version import Version
@@ -23,11 +22,22 @@ NOT_SOURCE = (".git", "checkpoints", "build", "dist", "*.egg-info", "__pycache__
               ".pytest_cache", ".sb3-venv", ".gpu-venv", "out", "*.h5", "*.npz", "*.mp4")
 
 # in a fresh `python -S`: the wheel's folder first, this interpreter's site-packages after it
-# (their .pth files unread, so an editable install of the checkout cannot answer), then every
-# module of the package imported and the installed command's entry point run
+# (their .pth files unread, so an editable install of the checkout cannot answer), what only an
+# extra or the tests install hidden (an install without extras has none of it), then every
+# module of the package imported and the installed command's entry point run: its settings of
+# the car report, and a short CartPole run
 IMPORT_ALL = r"""
-import importlib, importlib.metadata, io, json, contextlib, sys
-wheel, names, site = sys.argv[1], json.loads(sys.argv[2]), json.loads(sys.argv[3])
+import importlib, importlib.abc, importlib.metadata, io, json, contextlib, sys
+wheel, names, site, run_dir = (sys.argv[1], json.loads(sys.argv[2]), json.loads(sys.argv[3]),
+                               sys.argv[4])
+EXTRAS_ONLY = {"ray", "imageio_ffmpeg", "pytest", "xdist", "_pytest"}
+
+class NotInstalled(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in EXTRAS_ONLY:
+            raise ModuleNotFoundError(f"No module named {name!r} (an extra's)")
+
+sys.meta_path.insert(0, NotInstalled())
 sys.path[:0] = [wheel]
 sys.path += site
 outside = {}
@@ -37,12 +47,15 @@ for name in names:
         outside[name] = module.__file__
 points = [ep for ep in importlib.metadata.entry_points(group="console_scripts", name="keras-dqn")
           if str(ep.dist.locate_file("")).startswith(wheel)]
-sys.argv = ["keras-dqn", "--config", "car_racing", "--show"]
-out = io.StringIO()
-with contextlib.redirect_stdout(out):
-    code = points[0].load()() if points else None
-print(json.dumps({"outside": outside, "points": len(points), "code": code,
-                  "shown": out.getvalue()[:200]}))
+codes, out = [], io.StringIO()
+for argv in (["--config", "car_racing", "--show"],
+             ["--config", "cartpole", "--steps", "200", "--seed", "0", "--run-dir", run_dir,
+              "--set", "tensorboard=0", "learn_start=100"]):
+    sys.argv = ["keras-dqn", *argv]
+    with contextlib.redirect_stdout(out):
+        codes.append(points[0].load()() if points else None)
+print(json.dumps({"outside": outside, "points": len(points), "codes": codes,
+                  "shown": out.getvalue()[:200], "trained": out.getvalue()[-300:]}))
 """
 
 
@@ -82,12 +95,14 @@ def test_every_module_imports_from_the_wheel_alone(wheel, tmp_path):
     site = [p for p in sys.path if p.endswith("site-packages")]
     result = subprocess.run(
         [sys.executable, "-S", "-c", IMPORT_ALL, str(unpacked), json.dumps(modules),
-         json.dumps(site)], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+         json.dumps(site), str(tmp_path / "run")], capture_output=True, text=True,
+        cwd=tmp_path, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
     found = json.loads(result.stdout.strip().splitlines()[-1])
     assert found["outside"] == {}, f"imported from outside the wheel: {found['outside']}"
-    assert found["points"] == 1 and found["code"] == 0, found
+    assert found["points"] == 1 and found["codes"] == [0, 0], found
     assert found["shown"].startswith("--config car_racing (car_racing report)"), found
+    assert "checkpoint: " in found["trained"] and (tmp_path / "run" / "checkpoint.h5").exists()
 
 
 # The platforms' marker variables (PEP 508) and pip's tags for them. pip matches a Linux tag
@@ -95,12 +110,18 @@ def test_every_module_imports_from_the_wheel_alone(wheel, tmp_path):
 PLATFORMS = {
     "macOS arm64": ({"sys_platform": "darwin", "platform_system": "Darwin",
                      "platform_machine": "arm64", "os_name": "posix"}, ["macosx_14_0_arm64"]),
+    "macOS x86-64": ({"sys_platform": "darwin", "platform_system": "Darwin",
+                      "platform_machine": "x86_64", "os_name": "posix"}, ["macosx_13_0_x86_64"]),
     "Windows x86-64": ({"sys_platform": "win32", "platform_system": "Windows",
                         "platform_machine": "AMD64", "os_name": "nt"}, ["win_amd64"]),
     "Linux x86-64": ({"sys_platform": "linux", "platform_system": "Linux",
                       "platform_machine": "x86_64", "os_name": "posix"},
                      ["manylinux2014_x86_64"]
                      + [f"manylinux_2_{n}_x86_64" for n in range(17, 40)]),
+    "Linux aarch64": ({"sys_platform": "linux", "platform_system": "Linux",
+                       "platform_machine": "aarch64", "os_name": "posix"},
+                      ["manylinux2014_aarch64"]
+                      + [f"manylinux_2_{n}_aarch64" for n in range(17, 40)]),
 }
 PYTHON = "3.11"
 EXTRAS = ("test", "video", "sweep", "gpu")
@@ -145,10 +166,14 @@ def named_by_extras(requirement, environment):
 def index_versions(name, tags):
     """Versions pip sees for `name` as binary wheels for these tags, without downloading."""
     command = [sys.executable, "-m", "pip", "index", "versions", name, "--python-version",
-               PYTHON, "--only-binary=:all:", "--disable-pip-version-check"]
+               PYTHON, "--only-binary=:all:", "--disable-pip-version-check", "--retries", "1",
+               "--timeout", "15"]
     for tag in tags:
         command += ["--platform", tag]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    try:
+        result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    except subprocess.TimeoutExpired:
+        return []
     for line in result.stdout.splitlines():
         if line.startswith("Available versions:"):
             return [Version(v) for v in line.split(":", 1)[1].split(",")]
@@ -163,7 +188,12 @@ def registry():
                     "the platforms' dependencies are not checked")
 
 
-@pytest.mark.parametrize("platform", PLATFORMS)
+# Linux on ARM is left out: gymnasium[box2d] pins box2d 2.3.10, which has no aarch64 wheel (the
+# install builds it from source there, with swig); its TensorFlow is checked by the markers test
+RESOLVED = [p for p in PLATFORMS if p != "Linux aarch64"]
+
+
+@pytest.mark.parametrize("platform", RESOLVED)
 def test_the_requirements_resolve_for_each_platform(platform, registry):
     variables, tags = PLATFORMS[platform]
     environment = marker_environment(variables)
@@ -179,19 +209,18 @@ def test_the_requirements_resolve_for_each_platform(platform, registry):
 
 
 def test_the_markers_pick_the_tensorflow_build_of_each_platform():
-    """macOS (both chips) gets `tensorflow`, Linux and Windows `tensorflow-cpu`, and the gpu
-    extra `tensorflow[and-cuda]` on Linux only."""
-    intel_mac = marker_environment({"sys_platform": "darwin", "platform_machine": "x86_64"})
-    cases = {**{p: marker_environment(v) for p, (v, _) in PLATFORMS.items()},
-             "macOS x86-64": intel_mac}
+    """macOS (both chips) and Linux on ARM get `tensorflow` (no tensorflow-cpu wheel there),
+    Linux and Windows on x86-64 `tensorflow-cpu`, and the gpu extra `tensorflow[and-cuda]` on
+    Linux only."""
+    cases = {p: marker_environment(v) for p, (v, _) in PLATFORMS.items()}
     for platform, environment in cases.items():
         builds = {f"{r.name}{'[' + ','.join(sorted(r.extras)) + ']' if r.extras else ''}"
                   for r in requirements(environment) if r.name.startswith("tensorflow")}
         expected = {"macOS arm64": {"tensorflow"}, "macOS x86-64": {"tensorflow"},
                     "Windows x86-64": {"tensorflow-cpu"},
-                    "Linux x86-64": {"tensorflow-cpu", "tensorflow[and-cuda]"}}[platform]
+                    "Linux x86-64": {"tensorflow-cpu", "tensorflow[and-cuda]"},
+                    "Linux aarch64": {"tensorflow", "tensorflow[and-cuda]"}}[platform]
         assert builds == expected, platform
-    assert Marker('sys_platform == "linux"').evaluate(cases["Linux x86-64"])
 
 
 STAND_IN = {"tensorflow-cpu": "cpu", "tensorflow": "gpu"}  # both write tensorflow/

@@ -85,7 +85,7 @@ def plan(**given):
     from keras_dqn.sweep.plan import plan as make
     args = Namespace(**{**dict(config="cartpole", env=None, grid=[], samples=0, seeds=1, seed=0,
                                steps=100, set=[], cpus_per_trial=None), **given})
-    return make(args, {}, "thesis", "main", at_once=1)
+    return make(args, {}, "thesis", "keras_dqn", at_once=1)
 
 
 def test_random_search_draws_each_configuration_once_within_its_ranges_for_all_its_seeds():
@@ -234,3 +234,14 @@ def test_repeated_grid_and_set_flags_add_up():
     args = parse_args(["--grid", "a=1,2", "--set", "x=1", "--grid", "b=3", "--set", "y=2"],
                       "thesis", "main.py sweep")
     assert args.grid == ["a=1,2", "b=3"] and args.set == ["x=1", "y=2"]
+
+
+def test_a_sweep_on_windows_is_one_line(monkeypatch, tmp_path):
+    """Sweeps lock with POSIX flocks: on Windows the command says so, exit 2, before it plans
+    or makes anything (the package imports there all the same: fcntl is imported lazily)."""
+    import importlib
+    command = importlib.import_module("keras_dqn.sweep.command")  # the module, not its function
+    monkeypatch.setattr(command, "POSIX_LOCKS", False)  # as sys.platform "win32" sets it
+    assert_user_error(run_here("sweep", "--config", "cartpole", "--seeds", "2", cwd=tmp_path),
+                      "POSIX file locks", "WSL")
+    assert not list(tmp_path.iterdir())

@@ -1,7 +1,6 @@
 """`main.py sweep`: the command line, and the Ray driver that has Ray Tune play the trials."""
 import argparse
 import contextlib
-import fcntl
 import importlib
 import os
 import shutil
@@ -15,6 +14,7 @@ from keras_dqn.sweep.plan import STATE, plan, read_state, write_json
 from keras_dqn.sweep.summary import describe_trial, finished, write_summary
 from keras_dqn.sweep.trial import PROJECT, holder, trial_lock, tune_trial
 
+POSIX_LOCKS = sys.platform != "win32"  # the sweep's folder and trial locks are flocks
 NO_RAY = ("sweeps run on Ray Tune, which is not installed here: pip install -e \".[sweep]\" "
           "(or pip install \"ray[tune]\")")
 
@@ -176,12 +176,13 @@ def new_sweep_dir(args, preset_name):
 def sweep_lock(sweep_dir, fresh):
     """One sweep command a folder at a time; a fresh sweep that is refused or interrupted
     before its state is written leaves no folder behind."""
+    import fcntl  # POSIX: `command` refuses a sweep on Windows first
     handle = open(Path(sweep_dir) / "sweep.lock", "a")
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         handle.close()
-        raise UserError(f"{sweep_dir}: another main.py sweep is playing it now") from None
+        raise UserError(f"{sweep_dir}: another sweep is playing it now") from None
     try:
         yield
     except BaseException:
@@ -197,6 +198,9 @@ def command(argv, reports, default_preset="thesis", module="keras_dqn", prog="ma
     unfinished ones on Ray Tune, then print and write the summary. Exit 0 when every trial
     finished, 1 when one did not, 130 when interrupted. Each trial is `python -m MODULE`;
     `prog` is the command the user typed, for the help and the line on how to go on."""
+    if not POSIX_LOCKS:
+        raise UserError("sweeps lock their folders and trials with POSIX file locks, which "
+                        "Windows lacks: run them on Linux or macOS (or in WSL)")
     args = parse_args(argv, default_preset, prog)
     fresh = not args.resume
     if fresh:

@@ -177,7 +177,7 @@ def check_envs(report, configs, at_once):
         finally:
             env.close()
     needed, free = largest * at_once, cli.available_memory()
-    if needed > free:
+    if free is not None and needed > free:
         raise UserError(f"{at_once} trials at once need up to {needed / 1e9:.2f} GB of replay "
                         f"memory but {free / 1e9:.2f} GB is free; raise --cpus-per-trial (fewer "
                         f"at once) or lower memory_size")
@@ -223,7 +223,7 @@ def read_state(sweep_dir):
     try:
         state = json.loads(path.read_text())
     except FileNotFoundError:
-        raise UserError(f"{sweep_dir}: no {STATE} there; give a folder made by main.py sweep"
+        raise UserError(f"{sweep_dir}: no {STATE} there; give a folder made by a sweep"
                         ) from None
     except (OSError, ValueError) as error:
         raise UserError(f"{path} cannot be read ({error}); it is not a sweep this version "

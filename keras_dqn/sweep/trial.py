@@ -2,7 +2,6 @@
 process of its own, started afresh or gone on with from its checkpoint, its output in
 TRIAL/output.log, its attempts in TRIAL/attempts.json, TRIAL/result.json once it finished."""
 import contextlib
-import fcntl
 import json
 import os
 import signal
@@ -42,6 +41,7 @@ def death_signal():
 def trial_lock(folder):
     """Held while a process plays the trial (its process inherits it), so a resumed sweep
     waits for a stopped one's trial to finish saving before it goes on with it."""
+    import fcntl  # POSIX only, as sweeps are
     handle = open(folder / LOCK, "a+")
     try:
         fcntl.flock(handle, fcntl.LOCK_EX)
@@ -52,6 +52,7 @@ def trial_lock(folder):
 
 def holder(folder):
     """The pid written in TRIAL/trial.lock when another process holds it now, else None."""
+    import fcntl
     path = folder / LOCK
     if not path.exists():
         return None

@@ -10,6 +10,7 @@ import collections
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -41,12 +42,13 @@ def save_checkpoint(agent, run, config, path=None, with_replay=None, saved_game=
     """The agent and the run (and `saved_game`, the game in progress) to `path`,
     RUN/checkpoint.h5 by default; None, with the previous file intact, when the disk refuses."""
     with_replay = config.save_replay if with_replay is None else with_replay
+    path = Path(path or run.checkpoint_path)
     agent.wait()
     try:
-        return checkpoint.save(path or run.checkpoint_path, agent, run.state(), with_replay,
-                               saved_game)
+        return checkpoint.save(path, agent, run.state(), with_replay, saved_game)
     except OSError as error:
-        print(f"checkpoint not written ({error}); the previous one is intact", file=sys.stderr)
+        kept = "the previous one is intact" if path.exists() else "there is no earlier one"
+        print(f"{path.name} not written ({error.strerror or error}); {kept}", file=sys.stderr)
         return None
 
 
@@ -164,7 +166,8 @@ class Checkpoints(Callback):
                                saved_game=resume.save_game(loop.games[0], loop.lanes))
 
     def on_end(self, loop):
-        return {"checkpoint": str(self.save(loop))}
+        saved = self.save(loop)
+        return {"checkpoint": str(saved) if saved else None}
 
 
 class Plots(Callback):

@@ -348,6 +348,8 @@ def train_in(run_dir, args, report, config, meta):
                                                                   report.plots, run_dir)),
             stop, config.seed + agent.step_count,
             checkpoint.read_episode(args.load) if meta else None, report.learn_reward)
+        if summary["checkpoint"] is None:  # the line above says why
+            raise TrainingError(unsaved(run_dir, summary))
         print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "
               f"{summary['episodes']} episodes)", flush=True)
         if final_test_due(config, agent, summary):
@@ -365,6 +367,15 @@ def train_in(run_dir, args, report, config, meta):
     if args.json:
         print(json.dumps(summary))
     return 0
+
+
+def unsaved(run_dir, summary):
+    """What is left when the run's last checkpoint could not be written."""
+    newest = run_dir / "checkpoint.h5"
+    left = (f"{newest} holds an earlier step" if newest.exists()
+            else "no checkpoint of this run exists")
+    return (f"the final checkpoint (step {summary['steps']:,}) was not written; {left}: free "
+            f"some space, or choose another --run-dir")
 
 
 def training_video(args, config, run_dir, meta):

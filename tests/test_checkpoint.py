@@ -71,7 +71,7 @@ def test_a_crash_mid_save_keeps_the_old_checkpoint_and_its_replay(tmp_path, tiny
     later = trained_agent(tiny_config, steps=60)
     run = Run(tmp_path, {"episode": 2})
     assert callbacks.save_checkpoint(later, run, tiny_config, with_replay=True) is None
-    assert "checkpoint not written (disk full); the previous one is intact" in capsys.readouterr().err
+    assert "checkpoint.h5 not written (disk full); the previous one is intact" in capsys.readouterr().err
     monkeypatch.undo()
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.h5",
@@ -156,7 +156,7 @@ def test_the_best_so_far_rises_only_once_its_file_is_written(tmp_path, tiny_conf
     monkeypatch.setattr(checkpoint, "_checksum", crash)
     keep_if_best(agent, run, tiny_config, 50.0, "50.0_best.h5")
     assert run.best_mean == -np.inf and run.best_path is None
-    assert "checkpoint not written (disk full)" in capsys.readouterr().err
+    assert "50.0_best.h5 not written (disk full); there is no earlier one" in capsys.readouterr().err
     monkeypatch.undo()
     keep_if_best(agent, run, tiny_config, 40.0, "40.0_best.h5")  # still a better one
     assert run.best_mean == 40.0 and run.best_path == str(tmp_path / "40.0_best.h5")

@@ -8,6 +8,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from keras_dqn import checkpoint
 from tests.conftest import ROOT, Running, run_here, run_main
 
@@ -189,3 +191,48 @@ def test_one_writer_per_run_folder_and_kill_9_frees_it(tmp_path):
     resumed = run_here("--load", tmp_path / "checkpoint.h5", "--steps", "50", "--json")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert not (tmp_path / "writer.pid").exists()  # the resume's own, removed as it ended
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real file system of 64 KiB (tmpfs), where a CartPole run's log fits and its checkpoint
+    does not; skipped where this process may not mount one (mounting needs root)."""
+    where = tmp_path / "disk"
+    where.mkdir()
+    try:
+        mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(where)],
+                                 capture_output=True, text=True, timeout=30)
+    except FileNotFoundError:
+        pytest.skip("no mount command here: the full-disk test needs a small tmpfs")
+    if mounted.returncode:
+        pytest.skip(f"cannot mount a small tmpfs here ({mounted.stderr.strip()}): the "
+                    f"full-disk test needs root")
+    yield where
+    subprocess.run(["umount", str(where)], capture_output=True, timeout=30)
+
+
+def test_a_full_disk_is_a_non_zero_exit_with_one_line_saying_what_is_left(small_disk):
+    """Every save refused by a full disk: each says so, and the run ends with exit 1 and a line
+    saying that no checkpoint of it exists (where it once ended "checkpoint: None", exit 0). A
+    fresh start on a disk already full is one line and exit 2, and leaves no folder."""
+    run_dir = small_disk / "run"
+    full = run_here("--config", "cartpole", "--seed", "0", "--steps", "300", "--run-dir",
+                    run_dir, "--set", "tensorboard=0", "checkpoint_every=100", "plot_every=0")
+    assert full.returncode == 1, full.stdout[-1000:] + full.stderr[-2000:]
+    lines = full.stderr.strip().splitlines()
+    assert "Traceback" not in full.stderr
+    assert lines[0] == ("checkpoint.h5 not written (No space left on device); there is no "
+                        "earlier one")
+    assert lines[-1] == ("error: the final checkpoint (step 300) was not written; no checkpoint "
+                         "of this run exists: free some space, or choose another --run-dir")
+    assert not (run_dir / "checkpoint.h5").exists() and "checkpoint: None" not in full.stdout
+    with open(small_disk / "filler", "wb", buffering=0) as filler:  # the rest of the disk
+        with pytest.raises(OSError):
+            while True:
+                filler.write(b"\0" * 4096)
+    started = run_here("--config", "cartpole", "--steps", "10", "--run-dir", small_disk / "new")
+    assert started.returncode == 2, started.stderr[-2000:]
+    assert started.stderr.strip().splitlines() == [
+        f"error: run folder {small_disk / 'new'} is not writable (No space left on device); "
+        f"choose another with --run-dir"]
+    assert not (small_disk / "new").exists()

@@ -190,8 +190,8 @@ def quiet_tensorflow():
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     logging.getLogger("absl").setLevel(logging.ERROR)
     saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
-    os.dup2(null, 2)
-    try:
+    try:  # stderr comes back whatever happens, a Ctrl-C right after it was closed included
+        os.dup2(null, 2)
         import tensorflow as tf
     finally:
         os.dup2(saved, 2)

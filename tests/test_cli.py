@@ -207,7 +207,7 @@ def test_video_without_its_encoder_is_a_user_error(monkeypatch):
     from keras_dqn import video
     from keras_dqn.errors import UserError
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # as if the extra were missing
-    with pytest.raises(UserError, match=r"--video needs imageio-ffmpeg: pip install -e "):
+    with pytest.raises(UserError, match=r"--video needs imageio-ffmpeg: pip install imageio-ffmpeg "):
         video.check_available()
 
 

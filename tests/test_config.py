@@ -170,6 +170,6 @@ def test_a_misspelt_setting_suggests_the_closest_names():
     with pytest.raises(UserError, match=r"--set lerning_rate: unknown setting; did you mean "
                                         r"learning_rate\?"):
         apply_overrides(Config(), ["lerning_rate=1"])
-    with pytest.raises(UserError, match=r"--set zzzz: unknown setting \(`main.py --config "
+    with pytest.raises(UserError, match=r"--set zzzz: unknown setting \(`--config "
                                         r"PRESET --show` lists every setting\)"):
         apply_overrides(Config(), ["zzzz=1"])

@@ -190,7 +190,7 @@ class Plots(Callback):
         try:
             for plot in (plotting.plot_run, *self.extra):
                 plot(loop.run.dir)
-        except (OSError, ValueError) as error:
+        except (OSError, ValueError, UserError) as error:
             print(f"plot not written: {error}", file=sys.stderr)
 
 

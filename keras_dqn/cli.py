@@ -454,11 +454,15 @@ def plot_command(argv, prog="main.py"):
     for run_dir in argv:
         if not (Path(run_dir) / "log.csv").exists():
             raise UserError(f"{run_dir}: no log.csv there; give a run folder made by training")
-    if len(argv) == 1 and out is None:
-        for path in plotting.plot_run(Path(argv[0])):
-            print(path)
-    else:
-        print(plotting.seeds_figure(argv, out or "seeds.png"))
+    try:
+        if len(argv) == 1 and out is None:
+            for path in plotting.plot_run(Path(argv[0])):
+                print(path)
+        else:
+            print(plotting.seeds_figure(argv, out or "seeds.png"))
+    except OSError as error:  # a missing or read-only folder for the figure
+        raise UserError(f"plot not written: {error.filename or out}: {error.strerror}; choose "
+                        f"a folder that exists and is writable") from None
     return 0
 
 

@@ -166,6 +166,11 @@ class Config:
             raise UserError(f"memory_size={self.memory_size} leaves {per_env} transitions per "
                             f"env (num_envs={self.num_envs}), not more than frame_stack="
                             f"{self.frame_stack}: raise memory_size")
+        if self.n_step > per_env // 2:
+            raise UserError(f"n_step={self.n_step}: each return sums n transitions of one env's "
+                            f"replay, which holds {per_env} (memory_size={self.memory_size}, "
+                            f"num_envs={self.num_envs}); keep n_step at most {per_env // 2}, or "
+                            f"raise memory_size")
         if self.learn_start > self.memory_size:
             raise UserError(f"learn_start={self.learn_start} is larger than memory_size="
                             f"{self.memory_size}: learning would never start")

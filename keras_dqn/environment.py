@@ -187,19 +187,25 @@ def make_gym_env(config, render_mode=None, for_eval=False):
         env = ActionRepeat(env, config.action_repeat)
     if config.watchdog_steps:
         env = Watchdog(env, config.watchdog_steps)
-    return env, make_pipeline(config, env, atari)
+    try:
+        return env, make_pipeline(config, env, atari)
+    except UserError:
+        env.close()
+        raise
 
 
 def make_pipeline(config, env, atari):
-    shape = env.observation_space.shape
+    space = env.observation_space
+    shape = space.shape if isinstance(space, gym.spaces.Box) else None
     if atari:
         top, bottom = GAME_CROPS.get(env.unwrapped.spec.kwargs.get("game"), (0, None))
         top = top if config.crop_top is None else config.crop_top
         bottom = bottom if config.crop_bottom is None else config.crop_bottom
         frame_fn = functools.partial(preprocess, size=config.frame_size, crop=(top, bottom))
         return FramePipeline(frame_fn, config.frame_stack, (config.frame_size,) * 2, np.uint8)
-    if len(shape) != 1:
-        raise UserError(f"{config.env_id}: observations of shape {shape} are neither an ALE screen "
+    if shape is None or len(shape) != 1:
+        what = f"shape {shape}" if shape is not None else f"a {type(space).__name__} space"
+        raise UserError(f"{config.env_id}: observations of {what} are neither an ALE screen "
                         f"nor a vector; this tool handles those two")
     if config.network != "mlp":
         raise UserError(f"{config.env_id} gives vector observations: use --set network=mlp "

@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from keras_dqn.errors import UserError  # noqa: E402
+
 RUNNING_WINDOW = 21  # the thesis's y[max(0, t - 20):(t + 1)]
 
 
@@ -53,13 +55,31 @@ def read_log(path):
         return list(csv.DictReader(handle))
 
 
+def log_columns(path, **kinds):
+    """The named columns of a log.csv, each parsed by its kind (`steps=int`): a UserError that
+    names the file and the row where it is not a log this tool wrote, never a traceback."""
+    try:
+        rows = read_log(path)
+    except (OSError, UnicodeDecodeError, csv.Error) as error:
+        why = getattr(error, "strerror", None) or error
+        raise UserError(f"{path}: not readable as a log.csv ({why}); give a run folder made by "
+                        f"training") from None
+    columns = {name: [] for name in kinds}
+    for number, row in enumerate(rows, start=2):  # the header is line 1
+        try:
+            for name, kind in kinds.items():
+                columns[name].append(kind(row[name]))
+        except (KeyError, TypeError, ValueError):
+            raise UserError(f"{path}, line {number}: not a row of this tool's log.csv (it needs "
+                            f"{', '.join(kinds)}); give a run folder made by training") from None
+    return columns
+
+
 def plot_run(run_dir):
     """Redraw train_plot.png and average_plot.png from the run's log.csv; returns their paths."""
     run_dir = Path(run_dir)
-    rows = read_log(run_dir / "log.csv")
-    x = [int(r["episode"]) for r in rows]
-    y = [float(r["score"]) for r in rows]
-    z = [float(r["epsilon"]) for r in rows]
+    log = log_columns(run_dir / "log.csv", episode=int, score=float, epsilon=float)
+    x, y, z = log["episode"], log["score"], log["epsilon"]
     paths = [run_dir / "train_plot.png", run_dir / "average_plot.png"]
     for mode, path in enumerate(paths):
         plot(x, y, z, mode, path)
@@ -70,9 +90,11 @@ def _seeds_curve(run_dirs, window):
     """(env-step grid, each run's last-`window` episode average on it): runs of one setting."""
     curves = []
     for run_dir in run_dirs:
-        rows = read_log(Path(run_dir) / "log.csv")
-        steps = np.array([int(r["steps"]) for r in rows])
-        curves.append((steps, running_average([float(r["score"]) for r in rows], window)))
+        log = log_columns(Path(run_dir) / "log.csv", steps=int, score=float)
+        if not log["steps"]:
+            raise UserError(f"{run_dir}/log.csv holds no episode yet: nothing to draw")
+        steps = np.array(log["steps"])
+        curves.append((steps, running_average(log["score"], window)))
     end = min(steps[-1] for steps, _ in curves)
     grid = np.linspace(0, end, 200)
     return grid, np.array([np.interp(grid, steps, average) for steps, average in curves])

@@ -164,6 +164,9 @@ class ReplayMemory:
                 "meta": meta}
 
     def load_state_dict(self, arrays):
+        if "meta" not in arrays:  # one lane per env of a run with num_envs > 1
+            lanes = {key.partition("_")[0] for key in arrays if key.startswith("lane")}
+            raise ValueError(f"saved replay has {len(lanes)} lanes, this run 1")
         capacity, history, cursor, count, episode_open = (int(v) for v in arrays["meta"])
         if capacity != self.capacity or history != self.history:
             raise ValueError(f"saved replay has capacity {capacity} and history {history}, "

@@ -23,6 +23,7 @@ def assert_user_error(result, *fragments):
     (["--env", "MsPacman-v9"], "unknown environment id"),
     (["--env", ""], "no environment id"),
     (["--env", "Pendulum-v1", "--config", "cartpole"], "discrete actions"),
+    (["--env", "Blackjack-v1", "--config", "cartpole"], "observations of a Tuple space"),
     (["--config", "nope"], "unknown preset"),
     (["--set", "learning_rate=0"], "must be greater than 0"),
     (["--set", "batch_size=-4"], "must be greater than 0"),
@@ -47,6 +48,7 @@ def assert_user_error(result, *fragments):
     (["--config", "car_racing", "--set", "frame_size=84", "--steps", "10"], "leave frame_size"),
     (["--set", "memory_size=8", "num_envs=2", "--steps", "10"], "not more than frame_stack=4"),
     (["--set", "learn_start=5000", "--steps", "10"], "learning would never start"),
+    (["--set", "memory_size=1000", "n_step=100000"], "keep n_step at most 500"),  # 1 step/s once
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, fragment):
     assert_user_error(run_here(*args, cwd=tmp_path), fragment)  # no --run-dir: checkpoints/...
@@ -541,3 +543,29 @@ def test_the_memory_check_is_skipped_where_the_os_does_not_say(system, monkeypat
     env.close()
     cli.check_memory(config, pipeline)
     assert "replay memory: 50,000 transitions" in capsys.readouterr().out
+
+
+HEADER = "episode,steps,episode_steps,score,epsilon,loss,training_count,avg100,wall_time\n"
+
+
+@pytest.mark.parametrize("log, fragment", [
+    ("episode,steps\n1,2\n", "line 2: not a row of this tool's log.csv"),  # a missing column
+    (HEADER + "1,10,10,ten,0.9,0.1,1,10,1.0\n", "line 2: not a row"),  # text in a number
+    (HEADER + "1,10,10\n", "line 2: not a row"),  # a short row
+    (b"\x80\x81\x82\xff" * 8, "not readable as a log.csv"),  # binary bytes
+    (None, "not readable as a log.csv (Is a directory)"),  # a folder named log.csv
+])
+def test_plot_of_a_malformed_log_is_one_line(tmp_path, log, fragment):
+    path = tmp_path / "log.csv"
+    if log is None:
+        path.mkdir()
+    else:
+        path.write_bytes(log if isinstance(log, bytes) else log.encode())
+    assert_user_error(run_here("plot", tmp_path), fragment)
+    assert not list(tmp_path.glob("*.png"))
+
+
+def test_plot_into_a_missing_folder_is_one_line(cartpole_run, tmp_path):
+    run_dir, _ = cartpole_run
+    assert_user_error(run_here("plot", run_dir, run_dir, "--out", tmp_path / "no" / "x.png"),
+                      "plot not written", "No such file or directory")

@@ -119,3 +119,13 @@ def test_lanes_keep_interleaved_episodes_apart():
     with pytest.raises(ValueError, match="lanes"):
         MultiLaneMemory(48, (2, 2), np.uint8, 3, np.random.default_rng(1), lanes=3) \
             .load_state_dict(mem.state_dict())
+
+
+def test_a_replay_of_several_lanes_into_one_is_refused_by_name():
+    """A 2-env run resumed with num_envs=1: its replay file holds lane0_*, lane1_*; the resume
+    says so and starts with an empty memory (checkpoint.restore turns the ValueError into that
+    line), where it once ended in KeyError 'meta is not a file in the archive'."""
+    from keras_dqn.replay_memory import MultiLaneMemory
+    lanes = MultiLaneMemory(32, (2, 2), np.uint8, 3, np.random.default_rng(0), 2)
+    with pytest.raises(ValueError, match="saved replay has 2 lanes, this run 1"):
+        memory(capacity=16).load_state_dict(lanes.state_dict())

@@ -18,6 +18,7 @@ from keras_dqn import checkpoint
 from keras_dqn import plotting
 from keras_dqn import resume
 from keras_dqn import video
+from keras_dqn.errors import UserError
 from keras_dqn.evaluation import describe, evaluate
 
 

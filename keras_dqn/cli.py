@@ -319,6 +319,8 @@ def run(args, reports, default_preset="thesis"):
     if args.show:
         return show_command(args, reports, default_preset)
     named = args.run_dir or (args.load and Path(args.load).parent)
+    if named and not args.run_dir and not Path(named).is_dir():
+        named = None  # no such checkpoint: resolve_config says so, and no folder is made
     with contextlib.ExitStack() as held:
         if named:  # held before the checkpoint is read or the folder checked: no other writer
             held.enter_context(sole_writer(named))
@@ -326,16 +328,20 @@ def run(args, reports, default_preset="thesis"):
         check_video(args, config)
         print_note(config)
         run_dir = run_dir_of(args, config)
-        check_run_dir(args, run_dir)
         if not named:
             held.enter_context(sole_writer(run_dir))
+        check_run_dir(args, run_dir)
         return train_in(run_dir, args, report, config, meta)
 
 
 def train_in(run_dir, args, report, config, meta):
     """The training run in `run_dir` (this process its one writer), then its final test."""
     lanes = Lanes(config, report.make_env, training_video(args, config, run_dir, meta))
-    agent = prepared_agent(args, report, config, meta, lanes, lanes.pipeline)
+    try:
+        agent = prepared_agent(args, report, config, meta, lanes, lanes.pipeline)
+    except BaseException:  # a refusal (or Ctrl-C) before training: the env workers end too
+        lanes.close()
+        raise
     stop = training.StopFlag().install()
     print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
           f"{config.num_envs} env{'s' if config.num_envs > 1 else ''}, "
@@ -461,8 +467,9 @@ def plot_command(argv, prog="main.py"):
         else:
             print(plotting.seeds_figure(argv, out or "seeds.png"))
     except OSError as error:  # a missing or read-only folder for the figure
-        raise UserError(f"plot not written: {error.filename or out}: {error.strerror}; choose "
-                        f"a folder that exists and is writable") from None
+        where = error.filename or out or argv[0]
+        raise UserError(f"plot not written: {where}: {error.strerror}; choose a folder that "
+                        f"exists and is writable") from None
     return 0
 
 

@@ -98,43 +98,47 @@ class Run:
 def sole_writer(run_dir):
     """Held while this process writes `run_dir`, from before it reads or checks anything there
     until its last write: another process asking for the folder meanwhile gets one line naming
-    the holder. The lock is an flock on the folder itself, which the OS drops when its holder
-    dies, however it dies (kill -9 included); RUN/writer.pid names the holder while it runs.
-    A start that is refused or interrupted leaves no folder it made behind. Where the OS has
-    no flock (Windows), one writer a folder is left to the user."""
+    the holder, and changes nothing. The lock is an flock on the folder itself, which the OS
+    drops when its holder dies, however it dies (kill -9 included); RUN/writer.pid names the
+    holder while it runs. A folder this process made is removed if it is still empty at the
+    end (a refused or interrupted start). Where the file system has no flock (Windows, NFS
+    between machines) one writer a folder is left to the user, and a line says so."""
     run_dir = Path(run_dir)
-    made = not run_dir.exists()
-    handle = None
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        handle = _lock(run_dir)
-        (run_dir / WRITER).write_text(f"{os.getpid()}\n")
-    except OSError as error:  # read-only, or a full disk
-        _release(run_dir, handle, made)
+        made = _make(run_dir)
+    except OSError as error:
         raise UserError(f"run folder {run_dir} is not writable ({error.strerror}); choose "
                         f"another with --run-dir") from None
-    except UserError:
-        _release(run_dir, None, made)
-        raise
+    handle, wrote = _lock(run_dir), False  # a refusal here leaves the holder's folder alone
     try:
+        try:
+            wrote = True  # a write the disk cut short leaves the file: it goes too
+            (run_dir / WRITER).write_text(f"{os.getpid()}\n")
+        except OSError as error:  # read-only, or a full disk
+            raise UserError(f"run folder {run_dir} is not writable ({error.strerror}); choose "
+                            f"another with --run-dir") from None
         yield run_dir
-    except (UserError, KeyboardInterrupt):
-        _release(run_dir, handle, made)
-        handle = None
-        raise
-    finally:
-        _release(run_dir, handle, made=False)
+    finally:  # while the lock is still held: no other process is inside the folder
+        if wrote:
+            with contextlib.suppress(OSError):
+                (run_dir / WRITER).unlink()
+        if made:
+            with contextlib.suppress(OSError):  # only an empty folder goes
+                run_dir.rmdir()
+        if handle is not None:
+            os.close(handle)
 
 
-def _release(run_dir, handle, made):
-    """The lock given up (the holder's name with it); the folder removed if this process made
-    it and nothing else is in it."""
-    if handle is not None:
-        with contextlib.suppress(OSError):
-            (run_dir / WRITER).unlink()
-        os.close(handle)
-    if made and run_dir.is_dir() and not any(run_dir.iterdir()):
-        run_dir.rmdir()
+def _make(run_dir):
+    """Make `run_dir` (its parents too); True when this process made it."""
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        run_dir.mkdir()
+    except FileExistsError:
+        if not run_dir.is_dir():
+            raise
+        return False
+    return True
 
 
 def _lock(run_dir):
@@ -143,6 +147,8 @@ def _lock(run_dir):
     try:
         import fcntl
     except ImportError:
+        print(f"note: {run_dir} cannot be locked on this OS: keep to one process a run folder",
+              flush=True)
         return None
     handle = os.open(run_dir, os.O_RDONLY)
     try:
@@ -152,11 +158,13 @@ def _lock(run_dir):
         try:
             holder = f"pid {int((run_dir / WRITER).read_text())}"
         except (OSError, ValueError):
-            holder = "its pid not yet written"
+            holder = "pid not known yet"
         raise UserError(f"{run_dir} is being written by another process ({holder}); wait for "
                         f"it to end, or choose another --run-dir") from None
-    except OSError:  # a file system without flock (some network mounts): go on unlocked
+    except OSError as error:  # a file system without flock: go on unlocked, and say so
         os.close(handle)
+        print(f"note: {run_dir} cannot be locked ({error.strerror}): keep to one process a "
+              f"run folder", flush=True)
         return None
     return handle
 

@@ -1,6 +1,7 @@
 """Nothing lost: a run killed (SIGKILL) at random moments, checkpoint writes included, always
 leaves a newest checkpoint that loads and resumes. The bench (`bench/bench_kill.py`) runs 20
 such trials; CI runs a few."""
+import os
 import random
 import re
 import signal
@@ -181,11 +182,15 @@ def test_one_writer_per_run_folder_and_kill_9_frees_it(tmp_path):
     assert (tmp_path / "writer.pid").read_text().split() == [str(trainer.process.pid)]
     for args in (["--config", "cartpole", "--run-dir", tmp_path, "--steps", "10"],
                  ["--load", tmp_path / "checkpoint.h5", "--steps", "10"]):
+        before = sorted(p.name for p in tmp_path.iterdir())
         refused = run_here(*args)
         assert refused.returncode == 2, refused.stderr[-2000:]
         assert refused.stderr.strip().splitlines() == [
             f"error: {tmp_path} is being written by another process (pid "
             f"{trainer.process.pid}); wait for it to end, or choose another --run-dir"]
+        assert refused.stdout == ""  # refused before it read or printed anything
+        assert (tmp_path / "writer.pid").read_text().split() == [str(trainer.process.pid)]
+        assert set(before) <= {p.name for p in tmp_path.iterdir()}  # nothing of it removed
     trainer.send(signal.SIGKILL)
     trainer.finish()
     resumed = run_here("--load", tmp_path / "checkpoint.h5", "--steps", "50", "--json")
@@ -236,3 +241,19 @@ def test_a_full_disk_is_a_non_zero_exit_with_one_line_saying_what_is_left(small_
         f"error: run folder {small_disk / 'new'} is not writable (No space left on device); "
         f"choose another with --run-dir"]
     assert not (small_disk / "new").exists()
+
+
+def test_a_refused_writer_leaves_the_holders_folder_alone(tmp_path):
+    """In one process as in two (each holder its own descriptor, and flock locks a descriptor's
+    open file): the second asker is refused, naming the first, and neither its refusal nor
+    the end of a start that wrote nothing leaves a trace: the folder the holder made goes
+    with it, empty."""
+    from keras_dqn.errors import UserError
+    from keras_dqn.run_folder import sole_writer
+    folder = tmp_path / "a" / "run"
+    with sole_writer(folder):
+        with pytest.raises(UserError, match=rf"pid {os.getpid()}\); wait for it to end"):
+            with sole_writer(folder):
+                pass
+        assert sorted(p.name for p in folder.iterdir()) == ["writer.pid"]
+    assert not folder.exists() and (tmp_path / "a").exists()

@@ -13,6 +13,7 @@ from pathlib import Path
 from keras_dqn.sweep.plan import read_state, write_json
 
 RESULT, OUTPUT, LOCK, ATTEMPTS = "result.json", "output.log", "trial.lock", "attempts.json"
+WRITER = "writer.pid"  # run_folder.WRITER (not imported: a Ray worker needs no matplotlib)
 PROJECT = Path(__file__).resolve().parents[2]  # the folder holding keras_dqn/
 
 
@@ -71,7 +72,7 @@ def attempt_argv(folder, trial):
     if newest.exists():
         return ["--load", str(newest)]
     left = [p for p in folder.iterdir()
-            if p.name not in (OUTPUT, LOCK, ATTEMPTS) and not p.name.startswith("unfinished-")]
+            if p.name not in (OUTPUT, LOCK, ATTEMPTS, WRITER) and not p.name.startswith("unfinished-")]
     if left:
         aside = folder / f"unfinished-{len(list(folder.glob('unfinished-*'))) + 1}"
         aside.mkdir()

@@ -53,6 +53,7 @@ def assert_user_error(result, *fragments):
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, fragment):
     assert_user_error(run_here(*args, cwd=tmp_path), fragment)  # no --run-dir: checkpoints/...
     assert list(tmp_path.glob("checkpoints/*")) == []  # no run folder left behind
+    assert {p.name for p in tmp_path.iterdir()} <= {"checkpoints"}  # nor --load's, made
 
 
 @pytest.mark.parametrize("args, fragment", [

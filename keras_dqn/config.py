@@ -45,6 +45,8 @@ class Config:
     learning_rate: float = setting(0.00025, "thesis ALPHA", above=0)
     optimizer: str = setting("rmsprop", "the thesis's RMSprop, or Adam", choices=("rmsprop", "adam"), fixed=True)
     optimizer_epsilon: float = setting(1e-7, "the optimizer's epsilon as Keras has it (Adam: the paper's epsilon-hat; RMSprop: under the root); DrQ(eps) runs Adam with 1.5e-4", above=0)
+    rmsprop_rho: float = setting(0.9, "RMSprop's decay of its mean squared gradient (and, centred, of its mean gradient): Keras's rho; DeepMind's DQN 0.95", above=0, below=1)
+    rmsprop_centered: bool = setting(False, "RMSprop divides by the root of the gradient's variance (its mean square less its squared mean), as DeepMind's DQN did, not of its mean square", fixed=True)
     loss: str = setting("mse", "the thesis's MSE, or Huber", choices=("mse", "huber"))
     grad_clip_norm: float = setting(0.0, "global gradient norm clip; 0 = off", minimum=0)
     double_dqn: bool = setting(False, "argmax from the online net, value from the target net")
@@ -222,11 +224,20 @@ def _check_limits(name, value, limits):
 PRESETS = {
     # The thesis's constants (figure 5.21, chapter 5.4).
     "thesis": Config(),
-    # Mnih et al. 2015 (Nature), on the modern v5 protocol.
+    # Mnih et al. 2015 (Nature), Extended Data Table 1, counted as DeepMind's code counts it:
+    # in agent steps of 4 frames (the target every 10k of them, so 2,500 updates; eps 1 ->
+    # 0.1 over 1M; learning from 50k), 50M frames in all; the whole screen, each frame the
+    # max of the last 2 emulator frames; centred RMSProp, decay 0.95 for both averages,
+    # 0.01 added under the root as Keras adds its epsilon, but to the moments of a gradient
+    # summed over the 32 samples where Keras's Huber gives their mean: 0.01 / 32^2 here
+    # (Dopamine: 1e-5). Not Nature's: v5's sticky actions instead of up to 30 no-op starts,
+    # and eps decays from the first step, not from learning's start.
     "nature": Config(
         env_id="ALE/MsPacman-v5", memory_size=1_000_000, learn_start=50_000, loss="huber",
-        target_update_every=2_500, life_loss_terminal=True, eval_every=250_000,
-        eval_episodes=30, checkpoint_every=100_000, precision="auto", learner_thread=True,
+        rmsprop_rho=0.95, rmsprop_centered=True, optimizer_epsilon=0.01 / 32 ** 2,
+        target_update_every=2_500, life_loss_terminal=True, frame_pool=2, crop_top=0,
+        crop_bottom=210, max_steps=12_500_000, eval_every=250_000, eval_episodes=30,
+        checkpoint_every=100_000, precision="auto", learner_thread=True,
     ),
     # Atari 100k (Kaiser et al. 2020): 100k agent steps (400k frames), then 100 test games.
     # DrQ(eps) (Kostrikov et al. 2021; Agarwal et al. 2021) as Dopamine's labs/atari_100k runs
@@ -314,7 +325,7 @@ PRESETS.update({
 # One line each for `main.py --help` (the README's preset table says more).
 PRESET_NOTES = {
     "thesis": "the thesis's constants: DQN with replay on Ms. Pac-Man, RMSprop, MSE",
-    "nature": "Mnih et al. 2015 (Nature) on Ms. Pac-Man v5: 1M memory, Huber loss",
+    "nature": "Mnih et al. 2015 (Nature) on Ms. Pac-Man v5: its table; sticky actions, no no-op starts",
     "atari100k": "Atari 100k: DrQ(eps) on Ms. Pac-Man (any ALE game with --env), 100k steps",
     "cartpole": "a quick CartPole-v1 run (tests, first contact)",
     "mountain_car": "assignment 002: the 2-32-32-3 Double DQN, tuned to solve MountainCar-v0",

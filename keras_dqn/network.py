@@ -97,17 +97,20 @@ def regularizer(config):
 
 def q_head(x, total_action, config):
     """Q-values from the last hidden layer: plain, or dueling (Wang et al. 2016) built from
-    standard layers only, so the saved model loads without this project's code."""
+    standard layers only, so the saved model loads without this project's code. Every layer
+    of the head is float32 under mixed_bfloat16 too: bfloat16's step near 5 is 1/32, which
+    merged 9 Q-values 0.005 apart into 3 (issue 38, case 13)."""
     dense = dict(dtype="float32", kernel_regularizer=regularizer(config),
                  **dense_initializers(config, x.shape[-1]))
     if not config.dueling:
         return layers.Dense(total_action, name="q_values", **dense)(x)
     value = layers.Dense(1, name="value", **dense)(x)
     advantage = layers.Dense(total_action, name="advantage", **dense)(x)
-    mean_advantage = layers.GlobalAveragePooling1D(name="mean_advantage")(
-        layers.Reshape((total_action, 1))(advantage))
-    centred = layers.Subtract(name="centred_advantage")([advantage, mean_advantage])
-    return layers.Add(name="q_values")([value, centred])
+    column = layers.Reshape((total_action, 1), dtype="float32")(advantage)
+    mean_advantage = layers.GlobalAveragePooling1D(name="mean_advantage", dtype="float32")(column)
+    centred = layers.Subtract(name="centred_advantage", dtype="float32")(
+        [advantage, mean_advantage])
+    return layers.Add(name="q_values", dtype="float32")([value, centred])
 
 
 # layers that only move or scale the frames: the ones the learner may run in XLA
@@ -189,7 +192,8 @@ class DeepQNetwork:
         options = dict(epsilon=self.config.optimizer_epsilon, **clip)
         if self.config.optimizer == "adam":
             return keras.optimizers.Adam(schedule, **options)
-        return keras.optimizers.RMSprop(schedule, **options)
+        return keras.optimizers.RMSprop(schedule, rho=self.config.rmsprop_rho,
+                                        centered=self.config.rmsprop_centered, **options)
 
     def _compile_functions(self):
         state = (None, None, *self.input_dimension)  # (bursts, batch, state...)

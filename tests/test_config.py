@@ -45,6 +45,9 @@ def test_unset_settings_are_none_not_sentinels():
     ("optimizer=sgd", "choose one of rmsprop, adam"),
     ("discount_factor=1.5", "must be at most 1"),
     ("epsilon_test=-0.1", "must be at least 0"),
+    ("rmsprop_rho=2", "rmsprop_rho=2.0: must be below 1"),
+    ("rmsprop_rho=0", "rmsprop_rho=0.0: must be greater than 0"),
+    ("rmsprop_centered=maybe", "expected bool"),
 ])
 def test_each_limit_is_the_one_written_beside_its_field(assignment, fragment):
     if fragment is None:
@@ -68,9 +71,26 @@ def test_a_report_setting_has_its_limits_and_the_core_does_not_know_it():
 def test_the_settings_a_checkpoint_fixes_are_marked_on_their_fields():
     core = {"network", "hidden_units", "dueling", "optimizer", "normalize_inputs",
             "frame_stack", "frame_size", "crop_top", "crop_bottom", "frame_pool",
-            "conv_padding"}
+            "conv_padding", "rmsprop_centered"}
     assert set(Config.fixed_on_load()) == core
     assert set(CarConfig.fixed_on_load()) == core | {"dropout", "car_actions", "mask"}
+
+
+def test_the_nature_preset_is_the_papers_table():
+    """Mnih et al. 2015, Extended Data Table 1, as DeepMind's code counts it: steps are agent
+    steps (4 frames each), the target synced every 10,000 of them (2,500 updates)."""
+    nature, thesis = preset("nature"), preset("thesis")
+    assert (nature.batch_size, nature.memory_size, nature.frame_stack) == (32, 1_000_000, 4)
+    assert nature.target_update_every * nature.train_every == 10_000
+    assert (nature.discount_factor, nature.train_every, nature.learning_rate) == (0.99, 4, 0.00025)
+    assert (nature.optimizer, nature.rmsprop_rho, nature.rmsprop_centered) == (
+        "rmsprop", 0.95, True)
+    assert nature.optimizer_epsilon == 0.01 / 32 ** 2  # the paper's 0.01 on a summed gradient
+    assert (nature.epsilon, nature.epsilon_min, nature.learn_start) == (1.0, 0.1, 50_000)
+    assert nature.epsilon - nature.epsilon_decay * 1_000_000 == pytest.approx(0.1)
+    assert (nature.loss, nature.clip_rewards, nature.frame_pool) == ("huber", True, 2)
+    assert (nature.crop_top, nature.crop_bottom, nature.max_steps) == (0, 210, 12_500_000)
+    assert (thesis.rmsprop_rho, thesis.rmsprop_centered, thesis.frame_pool) == (0.9, False, 1)
 
 
 def test_the_thesis_constructors_read_their_defaults_from_the_config(tiny_config):

@@ -138,6 +138,55 @@ def test_a_mixed_bfloat16_train_step_computes_in_bfloat16_and_matches_float32():
         keras.mixed_precision.set_global_policy("float32")
 
 
+@pytest.mark.parametrize("dueling", [True, False])
+def test_under_mixed_bfloat16_the_q_head_computes_in_float32(dueling):
+    """Issue 38, case 13: Q-values 0.005 apart near 5, where bfloat16's step is 1/32. A head
+    in bfloat16 gave 3 distinct Q-values of 9; the float32 NumPy actor gives 9."""
+    config = preset("cartpole").replace(hidden_units=(1,), dueling=dueling,
+                                        precision="mixed_bfloat16")
+    try:
+        net = DeepQNetwork(9, input_dimension=(1,), config=config, input_dtype="float32")
+        advantages = np.linspace(0.0, 0.04, 9)
+        if dueling:
+            net.model.get_layer("value").set_weights([np.zeros((1, 1)), np.array([5.0])])
+            net.model.get_layer("advantage").set_weights([np.zeros((1, 9)), advantages])
+            expected = 5.0 + advantages - advantages.mean()
+        else:
+            net.model.get_layer("q_values").set_weights([np.zeros((1, 9)), 5.0 + advantages])
+            expected = 5.0 + advantages
+        q = net.model(np.zeros((1, 1), np.float32))
+        assert q.dtype == "float32"
+        assert len(np.unique(q.numpy()[0])) == 9
+        assert q.numpy()[0] == pytest.approx(expected, abs=1e-6)
+    finally:
+        keras.mixed_precision.set_global_policy("float32")
+
+
+def test_the_nature_preset_steps_as_deepminds_rmsprop_and_the_thesis_as_keras_default():
+    """DeepMind's DQN (Mnih et al. 2015; its Lua code) steps w += lr dw / sqrt(g2 - g^2 + 0.01)
+    with g, g2 the 0.95-decayed averages of dw and dw^2 and dw summed over the 32 samples;
+    Keras's centred RMSprop on the mean loss's gradient dw / 32 takes the same steps."""
+    import tensorflow as tf
+    config = preset("nature").replace(network="mlp", hidden_units=(3,), frame_stack=1,
+                                      precision="float32")
+    net = DeepQNetwork(2, input_dimension=(4,), config=config, input_dtype="float32")
+    variables = net.model.trainable_variables
+    start = [v.numpy().astype(np.float64) for v in variables]
+    weights, g, g2 = [w.copy() for w in start], [0.0] * len(start), [0.0] * len(start)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        summed = [rng.normal(size=w.shape) for w in start]
+        net.optimizer.apply([tf.constant(dw / 32, tf.float32) for dw in summed], variables)
+        for i, dw in enumerate(summed):
+            g[i], g2[i] = 0.95 * g[i] + 0.05 * dw, 0.95 * g2[i] + 0.05 * dw ** 2
+            weights[i] -= 0.00025 * dw / np.sqrt(g2[i] - g[i] ** 2 + 0.01)
+    for variable, w, w0 in zip(variables, weights, start):
+        assert variable.numpy() - w0 == pytest.approx(w - w0, rel=1e-3, abs=1e-9)
+    thesis = DeepQNetwork(2, input_dimension=(4,), config=preset("thesis").replace(
+        network="mlp", frame_stack=1), input_dtype="float32").optimizer
+    assert (thesis.rho, thesis.centered, thesis.epsilon) == (0.9, False, 1e-7)  # Keras's
+
+
 def test_the_fused_optimizer_update_equals_keras_own(monkeypatch):
     rng = np.random.default_rng(0)
     sample = (rng.normal(size=(16, 4)).astype(np.float32), rng.integers(0, 2, 16),

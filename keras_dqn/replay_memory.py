@@ -6,7 +6,9 @@ frames ending at i; the next state is the one ending at i + 1. A stack that woul
 before its episode's first frame repeats that first frame, as the thesis's initial state does
 (`[obs, obs, obs, obs]`). An episode that ends, terminated or truncated, keeps its last frame in
 a slot of its own that is never sampled as a start, so a truncated step still bootstraps from
-the real next state while a terminal one does not.
+the real next state while a terminal one does not. With n-step returns a transition is sampled
+only once its window is complete: n steps written after it, or a terminal or its episode's end
+within them (Dopamine's `invalid_range`); the newest n - 1 of an open episode wait.
 """
 import numpy as np
 
@@ -31,6 +33,7 @@ class ReplayMemory:
         self.count = 0  # slots written, at most capacity
         self.transitions = 0
         self.episode_open = False
+        self.waiting = 0  # the open episode's newest transitions with fewer than n steps after
 
     @property
     def nbytes(self):
@@ -48,8 +51,9 @@ class ReplayMemory:
         return self
 
     def __len__(self):
-        """Transitions stored (complete steps, each with its next frame)."""
-        return self.transitions
+        """Transitions stored that can be drawn: complete steps, each with its next frame,
+        and its n-step window complete."""
+        return self.transitions - self.waiting
 
     @property
     def full(self):
@@ -68,13 +72,15 @@ class ReplayMemory:
         return i
 
     def start_episode(self, frame):
+        self.abandon_episode()  # one still open goes no further
         self._write(frame, start=True)
         self.episode_open = True
 
     def add(self, action, reward, next_frame, terminal, episode_end=None):
         """Record the step taken from the newest frame and the frame it led to. The episode
         ends at a terminal step unless `episode_end` says otherwise (a truncation ends it too,
-        a lost life counted as terminal does not)."""
+        a lost life counted as terminal does not). Returns the slots whose n-step windows this
+        step completed."""
         last = (self.cursor - 1) % self.capacity
         self.actions[last] = action
         self.rewards[last] = reward
@@ -82,8 +88,18 @@ class ReplayMemory:
         self.transitions += int(not self.valid[last])
         self.valid[last] = True
         self._write(next_frame, start=False)
-        if (terminal if episode_end is None else episode_end):
+        ended = terminal if episode_end is None else episode_end
+        if ended:
             self.episode_open = False
+        return self._complete(last, stop=terminal or ended)
+
+    def _complete(self, last, stop):
+        """The waiting slots up to `last` that are complete now: all of them where the return
+        stops at `last`, else the oldest once n - 1 wait behind the newest frame."""
+        waiting = self.waiting + 1
+        done = waiting if stop else max(0, waiting - (self.n_step - 1))
+        self.waiting = waiting - done
+        return (last + 1 - waiting + np.arange(done)) % self.capacity
 
     def _stack_indices(self, idx):
         """(B, history) slot indices of the states ending at idx, first frame repeated."""
@@ -99,11 +115,12 @@ class ReplayMemory:
         return np.take_along_axis(window, source, axis=1)
 
     def _sampleable(self, idx):
-        ok = self.valid[idx]
-        if self.count == self.capacity and self.history > 1:
-            # A stack whose window crosses the write cursor would mix newest and oldest data.
-            ok &= (idx - self.cursor) % self.capacity >= self.history - 1
-        return ok
+        """Slots with a next frame outside the stretch around the write head that is never
+        drawn: the transitions waiting for their n steps, the newest frame and, once the
+        memory is full, the history - 1 oldest, whose stacks would mix newest and oldest data."""
+        first = self.cursor - 1 - self.waiting
+        size = self.waiting + 1 + (self.history - 1 if self.full else 0)
+        return self.valid[idx] & ((idx - first) % self.capacity >= size)
 
     def sample_indices(self, batch_size):
         if not self.valid.any():
@@ -140,7 +157,8 @@ class ReplayMemory:
     def n_step_returns(self, idx):
         """Sum of up to n discounted rewards from each slot, stopping at a terminal step or at
         the episode's last frame (a truncation bootstraps from it); returns (returns, index of
-        the state to bootstrap from, terminal, gamma^k for k steps summed)."""
+        the state to bootstrap from, terminal, gamma^k for k steps summed). Sampled slots never
+        stop at the newest frame of an open episode: those wait (`_sampleable`)."""
         returns = np.zeros(idx.shape, np.float32)
         discounts = np.ones(idx.shape, np.float32)
         terminal = np.zeros(idx.shape, np.bool_)
@@ -163,27 +181,58 @@ class ReplayMemory:
                 "terminals": self.terminals, "starts": self.starts, "valid": self.valid,
                 "meta": meta}
 
-    def load_state_dict(self, arrays):
+    ARRAYS = ("frames", "actions", "rewards", "terminals", "starts", "valid")
+
+    def check_state_dict(self, arrays, actions=None):
+        """ValueError saying why `arrays` cannot be this memory's (another shape, a count or
+        cursor out of range, an action not below `actions`), before anything is loaded."""
         if "meta" not in arrays:  # one lane per env of a run with num_envs > 1
             lanes = {key.partition("_")[0] for key in arrays if key.startswith("lane")}
             raise ValueError(f"saved replay has {len(lanes)} lanes, this run 1")
+        if arrays["meta"].shape != (5,):
+            raise ValueError(f"its meta has shape {arrays['meta'].shape}, not (5,)")
         capacity, history, cursor, count, episode_open = (int(v) for v in arrays["meta"])
         if capacity != self.capacity or history != self.history:
             raise ValueError(f"saved replay has capacity {capacity} and history {history}, "
                              f"this run {self.capacity} and {self.history}")
-        if arrays["frames"].shape != self.frames.shape or arrays["frames"].dtype != self.frames.dtype:
-            raise ValueError(f"saved replay frames are {arrays['frames'].shape} "
-                             f"{arrays['frames'].dtype}, this run {self.frames.shape} {self.frames.dtype}")
-        for name in ("frames", "actions", "rewards", "terminals", "starts", "valid"):
+        for name in self.ARRAYS:
+            mine, saved = getattr(self, name), arrays[name]
+            if saved.shape != mine.shape or saved.dtype != mine.dtype:
+                raise ValueError(f"saved replay {name} are {saved.shape} {saved.dtype}, this "
+                                 f"run {mine.shape} {mine.dtype}")
+        if not (0 <= count <= capacity and 0 <= cursor < capacity and episode_open in (0, 1)
+                and (count == capacity or cursor == count)):
+            raise ValueError(f"its count {count} or cursor {cursor} is out of range")
+        taken = arrays["actions"][arrays["valid"]]
+        if actions is not None and taken.size and not 0 <= taken.min() <= taken.max() < actions:
+            raise ValueError(f"it holds actions outside 0..{actions - 1}")
+        if not np.isfinite(arrays["rewards"]).all():
+            raise ValueError("it holds a reward that is not a finite number")
+
+    def load_state_dict(self, arrays, actions=None):
+        self.check_state_dict(arrays, actions)
+        capacity, history, cursor, count, episode_open = (int(v) for v in arrays["meta"])
+        for name in self.ARRAYS:
             getattr(self, name)[...] = arrays[name]
         self.cursor, self.count = cursor, count
         self.transitions = int(self.valid.sum())
         self.episode_open = bool(episode_open)
+        self.waiting = self._count_waiting() if self.episode_open else 0
+
+    def _count_waiting(self):
+        """How many of the newest transitions reach the newest frame in fewer than n steps,
+        no terminal between (an open episode's, so no episode end either)."""
+        behind = (self.cursor - 1 - np.arange(1, self.n_step)) % self.capacity
+        return int(np.cumprod(self.valid[behind] & ~self.terminals[behind]).sum())
 
     def abandon_episode(self):
         """The open episode will not go on (a resumed run that starts a new one): its newest
-        frame, which has no action yet, is already unsampleable."""
+        frame, which has no action yet, stays unsampleable, and its waiting transitions end
+        there as at a truncation. Returns their slots."""
         self.episode_open = False
+        slots = (self.cursor - 1 - self.waiting + np.arange(self.waiting)) % self.capacity
+        self.waiting = 0
+        return slots
 
 
 class MultiLaneMemory:
@@ -229,22 +278,25 @@ class MultiLaneMemory:
         return {f"lane{i}_{key}": value for i, lane in enumerate(self.lanes)
                 for key, value in lane.state_dict().items()}
 
-    def load_state_dict(self, arrays):
+    def load_state_dict(self, arrays, actions=None):
         names = {key.partition("_")[0] for key in arrays if key.startswith("lane")}
         if len(names) != len(self.lanes):
             raise ValueError(f"saved replay has {len(names)} lanes, this run {len(self.lanes)}")
-        for i, lane in enumerate(self.lanes):
-            prefix = f"lane{i}_"
-            lane.load_state_dict({key[len(prefix):]: value for key, value in arrays.items()
-                                  if key.startswith(prefix)})
+        parts = [{key[len(f"lane{i}_"):]: value for key, value in arrays.items()
+                  if key.startswith(f"lane{i}_")} for i in range(len(self.lanes))]
+        for lane, part in zip(self.lanes, parts):  # every lane checked before any is loaded
+            lane.check_state_dict(part, actions)
+        for lane, part in zip(self.lanes, parts):
+            lane.load_state_dict(part, actions)
 
 
 class PrioritizedReplayMemory(ReplayMemory):
     """Proportional prioritization (Schaul et al. 2016) over the same slots: transition i is
     drawn with probability P(i) = p_i / sum p, p_i = (|TD error| + epsilon)^alpha, and a new one
-    enters at the largest priority so far. The priorities live in a sum tree over slot indices
-    (sum_tree.py: 16 bytes a slot beside the frames); a slot that cannot be sampled (no next
-    frame yet, or a stack that would cross the write cursor) has priority 0."""
+    enters at the largest priority so far once its n-step window is complete. The priorities
+    live in a sum tree over slot indices (sum_tree.py: 16 bytes a slot beside the frames); a
+    slot that cannot be sampled (no next frame yet, a stack that would cross the write cursor,
+    or fewer than n steps after it in an open episode) has priority 0."""
 
     def __init__(self, capacity, frame_shape, frame_dtype, history, rng, n_step=1, gamma=0.99,
                  alpha=0.6, epsilon=1e-6):
@@ -272,12 +324,19 @@ class PrioritizedReplayMemory(ReplayMemory):
         self.tree.set(self._closed((self.cursor - 1) % self.capacity), 0.0)
 
     def add(self, action, reward, next_frame, terminal, episode_end=None):
-        last = (self.cursor - 1) % self.capacity
-        super().add(action, reward, next_frame, terminal, episode_end)
+        completed = super().add(action, reward, next_frame, terminal, episode_end)
         closed = self._closed((self.cursor - 1) % self.capacity)
-        values = np.zeros(closed.size + 1)
-        values[0] = self.max_priority  # `last` has its next frame: it enters at the largest
-        self.tree.set(np.concatenate([[last], closed]), values)
+        # a tiny memory's closed slots can be among the completed: both get 0 then
+        entering = np.where(self._sampleable(completed), self.max_priority, 0.0)
+        self.tree.set(np.concatenate([completed, closed]),
+                      np.concatenate([entering, np.zeros(closed.size)]))
+        return completed
+
+    def abandon_episode(self):
+        completed = super().abandon_episode()
+        if completed.size:
+            self.tree.set(completed, np.where(self._sampleable(completed), self.max_priority, 0.0))
+        return completed
 
     def sample_prioritized(self, batch_size, beta, minibatches=1):
         """(`sample`'s arrays, importance-sampling weights, a ticket for `update_priorities`)
@@ -317,12 +376,22 @@ class PrioritizedReplayMemory(ReplayMemory):
         return {**super().state_dict(), "priorities": self.tree.leaves(np.arange(self.capacity)),
                 "priority_meta": np.array([self.max_priority, self.writes], np.float64)}
 
-    def load_state_dict(self, arrays):
-        super().load_state_dict(arrays)
+    def check_state_dict(self, arrays, actions=None):
+        super().check_state_dict(arrays, actions)
         if "priorities" in arrays:
-            self.tree.set(np.arange(self.capacity), arrays["priorities"])
+            priorities, meta = arrays["priorities"], arrays["priority_meta"]
+            if (priorities.shape != (self.capacity,) or meta.shape != (2,)
+                    or not (np.isfinite(priorities).all() and priorities.min() >= 0)
+                    or not (np.isfinite(meta).all() and meta.min() >= 0)):
+                raise ValueError("its priorities are not non-negative numbers, one a slot")
+
+    def load_state_dict(self, arrays, actions=None):
+        super().load_state_dict(arrays, actions)
+        every = np.arange(self.capacity)
+        priorities = self.max_priority  # a uniform memory's file: all at the same priority
+        if "priorities" in arrays:
+            priorities = arrays["priorities"]
             self.max_priority, writes = (float(v) for v in arrays["priority_meta"])
             self.writes = int(writes)
-        else:  # a uniform memory's file: every sampleable transition at the same priority
-            every = np.arange(self.capacity)
-            self.tree.set(every, np.where(self._sampleable(every), self.max_priority, 0.0))
+        # an older file gave the waiting n-step transitions a priority too
+        self.tree.set(every, np.where(self._sampleable(every), priorities, 0.0))

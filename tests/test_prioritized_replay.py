@@ -113,6 +113,53 @@ def test_a_slot_whose_stack_now_crosses_the_cursor_is_not_given_a_priority_back(
     np.testing.assert_array_equal(mem.tree.leaves(every) > 0, mem._sampleable(every))
 
 
+def n_step_filled(count, n_step=3):
+    mem = PrioritizedReplayMemory(16, (2,), np.float32, 1, np.random.default_rng(0), n_step,
+                                  0.5, alpha=0.5, epsilon=0.25)
+    mem.start_episode(np.zeros(2, np.float32))
+    for i in range(count):
+        mem.add(0, float(i), np.full(2, i + 1, np.float32), terminal=False)
+    return mem
+
+
+def test_the_newest_transitions_have_no_priority_until_their_n_steps_are_written():
+    """New transitions enter at the largest priority, so the newest n - 1 of an open episode,
+    whose returns would stop short at the write head, would be drawn most of all: they stay
+    at 0 until their window is complete and then enter at the largest priority."""
+    every = np.arange(16)
+    mem = n_step_filled(2)
+    with pytest.raises(ValueError, match="can be sampled yet"):
+        mem.sample_prioritized(4, beta=0.5)
+    for i in range(2, 5):
+        mem.add(0, float(i), np.full(2, i + 1, np.float32), terminal=False)
+    np.testing.assert_array_equal(mem.tree.leaves(every[:6]), [1, 1, 1, 0, 0, 0])
+    _, _, ticket = mem.sample_prioritized(64, beta=0.5)
+    assert set(ticket[0].tolist()) == {0, 1, 2}
+    mem.update_priorities(ticket, np.full(64, 8.75))  # p = 3, the largest now
+    mem.add(0, 5.0, np.full(2, 6, np.float32), terminal=False)  # slot 3 has its 3 steps
+    np.testing.assert_array_equal(mem.tree.leaves(every[:7]), [3, 3, 3, 3, 0, 0, 0])
+    # a lost life at slot 6 (terminal, the game goes on) ends the windows of 4 and 5 there
+    mem.add(0, 6.0, np.full(2, 7, np.float32), terminal=True, episode_end=False)
+    np.testing.assert_array_equal(mem.tree.leaves(every[:8]), [3] * 7 + [0])
+    mem.add(0, 7.0, np.full(2, 8, np.float32), terminal=False)
+    mem.add(0, 8.0, np.full(2, 9, np.float32), terminal=False)  # slots 7, 8 wait again
+    np.testing.assert_array_equal(mem._sampleable(every), mem.tree.leaves(every) > 0)
+    assert mem.tree.leaves([7, 8]).tolist() == [0, 0] and len(mem) == 7
+    mem.abandon_episode()  # a resumed run starts a new game: they end at the newest frame
+    np.testing.assert_array_equal(mem.tree.leaves(every[:10]), [3] * 9 + [0])
+
+
+def test_a_resumed_memory_keeps_the_incomplete_ones_at_no_priority():
+    mem = n_step_filled(5)
+    saved = mem.state_dict()
+    saved["priorities"] = np.where(np.arange(16) < 5, 1.0, 0.0)  # as an older run wrote it
+    again = n_step_filled(0)
+    again.load_state_dict(saved)
+    np.testing.assert_array_equal(again.tree.leaves(np.arange(6)), [1, 1, 1, 0, 0, 0])
+    again.add(0, 5.0, np.full(2, 6, np.float32), terminal=False)
+    assert again.tree.leaves([3]).tolist() == [1.0] and len(again) == 4
+
+
 def test_each_minibatch_of_a_burst_is_stratified_and_normalised_on_its_own():
     mem = filled(7)
     _, _, ticket = mem.sample_prioritized(7, beta=1.0)

@@ -129,3 +129,127 @@ def test_a_replay_of_several_lanes_into_one_is_refused_by_name():
     lanes = MultiLaneMemory(32, (2, 2), np.uint8, 3, np.random.default_rng(0), 2)
     with pytest.raises(ValueError, match="saved replay has 2 lanes, this run 1"):
         memory(capacity=16).load_state_dict(lanes.state_dict())
+
+
+def n_step_memory(capacity=16, history=1, n_step=3, gamma=0.5, kind=ReplayMemory):
+    return kind(capacity, (1,), np.float32, history, np.random.default_rng(0), n_step, gamma)
+
+
+def step(mem, reward, value, terminal=False, episode_end=None):
+    mem.add(0, float(reward), np.array([float(value)], np.float32), terminal, episode_end)
+
+
+def sampled(mem, draws=400):
+    return set(mem.sample_indices(draws).tolist())
+
+
+def batch_at(mem, slots):
+    """(returns, discounts, terminals, bootstrap states' frames) of the transitions at slots."""
+    states, actions, returns, next_states, terminals, discounts = mem.transitions_at(
+        np.array(slots))
+    return returns.tolist(), discounts.tolist(), terminals.tolist(), next_states[..., 0].tolist()
+
+
+def test_the_newest_transitions_of_an_open_episode_wait_for_their_n_steps():
+    """Dopamine's invalid_range: a transition whose n steps are not all written yet would
+    return fewer rewards and bootstrap from the newest frame; it is never drawn until its
+    window is complete (n steps after it, or its episode's end)."""
+    mem = n_step_memory()
+    mem.start_episode(np.array([0.0], np.float32))
+    step(mem, 1, 1)
+    step(mem, 2, 2)  # slots 0 and 1: 2 and 1 steps after them
+    assert len(mem) == 0
+    with pytest.raises(ValueError, match="can be sampled yet"):
+        mem.sample(4)
+    for value in (3, 4, 5):
+        step(mem, value, value)  # slots 0..4 transitions, slot 5 the newest frame
+    assert sampled(mem) == {0, 1, 2} and len(mem) == 3
+    *_, discounts = mem.sample(64)
+    assert set(discounts.tolist()) == {0.125}  # every draw sums 3 rewards
+    step(mem, 6, 6)
+    assert sampled(mem) == {0, 1, 2, 3}
+    step(mem, 7, 7)
+    assert sampled(mem) == {0, 1, 2, 3, 4}
+    # a time limit cuts the game: its last n - 1 are complete at once, bootstrapping from
+    # the last frame, 8, after their k < n steps
+    step(mem, 8, 8, episode_end=True)
+    assert sampled(mem) == set(range(8))
+    assert batch_at(mem, [5, 6, 7]) == ([6 + 3.5 + 2, 7 + 4, 8], [0.125, 0.25, 0.5],
+                                        [0.0] * 3, [8, 8, 8])
+
+
+def test_n_step_returns_across_the_end_of_the_buffer():
+    mem = n_step_memory(capacity=8, history=2)
+    mem.start_episode(np.array([1.0], np.float32))
+    step(mem, 1, 2)
+    step(mem, 2, 3, terminal=True)  # episode A: slots 0, 1, its last frame 3 at slot 2
+    mem.start_episode(np.array([10.0], np.float32))  # episode B from slot 3
+    for k in range(1, 7):
+        step(mem, 10 * k, 10 + k)  # frames 11..16 in slots 4..7, 0, 1
+    assert mem.full and mem.cursor == 2
+    # slots 7 and 0 have only 2 and 1 of their steps; slot 2 is A's last frame
+    assert sampled(mem) == {3, 4, 5, 6}
+    assert batch_at(mem, [3, 4, 5, 6]) == (
+        [10 + 10 + 7.5, 20 + 15 + 10, 30 + 20 + 12.5, 40 + 25 + 15], [0.125] * 4, [0.0] * 4,
+        [[12, 13], [13, 14], [14, 15], [15, 16]])
+    assert mem.states(np.array([3]))[..., 0].tolist() == [[10, 10]]
+    step(mem, 70, 17, terminal=True)  # slot 2 overwritten; B ends at slot 1
+    assert sampled(mem) == {4, 5, 6, 7, 0, 1}
+    assert batch_at(mem, [6, 7, 0, 1]) == (
+        [40 + 25 + 15, 50 + 30 + 17.5, 60 + 35, 70], [0.125, 0.125, 0.25, 0.5],
+        [0.0, 1.0, 1.0, 1.0], [[15, 16], [16, 17], [16, 17], [16, 17]])
+
+
+def test_n_step_near_the_cursor_of_a_full_memory():
+    """One long episode in 8 slots: the returns that end at the newest frame stop there, and
+    none reads the oldest slots beyond it, which are the next to be overwritten."""
+    mem = n_step_memory(capacity=8)
+    mem.start_episode(np.array([0.0], np.float32))
+    for value in range(1, 12):
+        step(mem, value, value)  # frame k at slot k % 8, the step from it pays k + 1
+    assert mem.full and mem.cursor == 4  # frames 4..11; 11, the newest, at slot 3
+    assert sampled(mem) == {4, 5, 6, 7, 0}  # frames 9 and 10 (slots 1, 2) are not complete
+    frames = [4, 5, 6, 7, 8]
+    assert batch_at(mem, [4, 5, 6, 7, 0]) == (
+        [k + 1 + (k + 2) / 2 + (k + 3) / 4 for k in frames], [0.125] * 5, [0.0] * 5,
+        [k + 3 for k in frames])
+    step(mem, 12, 12)  # frame 12 replaces frame 4 at slot 4
+    assert sampled(mem) == {5, 6, 7, 0, 1}
+    assert batch_at(mem, [1]) == ([10 + 5.5 + 3], [0.125], [0.0], [12])
+
+
+def test_n_step_stops_at_a_lost_life_and_starts_afresh_after_it():
+    """life_loss_terminal: training.py stores a lost life as terminal=True while the game
+    goes on (episode_end=False): the return stops there without bootstrapping, and the next
+    transition's window begins after it."""
+    mem = n_step_memory()
+    mem.start_episode(np.array([0.0], np.float32))
+    step(mem, 1, 1)
+    step(mem, 2, 2, terminal=True, episode_end=False)  # a life lost at slot 1
+    assert mem.episode_open and sampled(mem) == {0, 1}  # their windows end at the terminal
+    step(mem, 3, 3)
+    again = n_step_memory()
+    again.load_state_dict(mem.state_dict())  # a resumed run counts the waiting one again
+    assert sampled(again) == sampled(mem) == {0, 1} and len(again) == len(mem) == 2
+    for value in (4, 5, 6):
+        step(mem, value, value)  # slots 2..5; slot 6 the newest frame
+    assert sampled(mem) == {0, 1, 2, 3}
+    assert batch_at(mem, [0, 1, 2, 3]) == (
+        [1 + 1, 2, 3 + 2 + 1.25, 4 + 2.5 + 1.5], [0.25, 0.5, 0.125, 0.125],
+        [1.0, 1.0, 0.0, 0.0], [2, 2, 5, 6])
+
+
+def test_each_lane_holds_back_its_own_newest_transitions():
+    from keras_dqn.replay_memory import MultiLaneMemory
+    mem = MultiLaneMemory(32, (1,), np.float32, 1, np.random.default_rng(0), lanes=2,
+                          n_step=3, gamma=0.5)
+    for lane, steps in ((0, 5), (1, 2)):  # lane 1: only 2 steps, none with 3 after it
+        mem.lane(lane).start_episode(np.array([0.0], np.float32))
+        for value in range(1, steps + 1):
+            step(mem.lane(lane), value, value)
+    assert len(mem) == 3 and len(mem.lane(1)) == 0
+    states, _, returns, next_states, _, discounts = mem.sample(64)
+    assert set(discounts.tolist()) == {0.125}
+    np.testing.assert_array_equal(returns, states[:, 0] + 1 + (states[:, 0] + 2) / 2
+                                  + (states[:, 0] + 3) / 4)
+    np.testing.assert_array_equal(next_states, states + 3)

@@ -15,6 +15,7 @@ is in place, and only then replaces the old replay; a failed save removes what i
 the next save first settles a replay that a kill left waiting. `inspect` and the checks in it use h5py
 only (no TensorFlow), so a bad file is refused at once.
 """
+import contextlib
 import json
 import logging
 import os
@@ -52,9 +53,34 @@ def _replay_of(path, save_id):
                 with np.load(candidate, allow_pickle=False) as arrays:
                     if str(arrays["save_id"]) == save_id:
                         return candidate
-            except (OSError, ValueError, KeyError):  # a cut-off or foreign file is not it
+            except Exception:  # cut off, damaged (BadZipFile, EOFError, ...) or foreign
                 continue
     return None
+
+
+def _replay_checksum(arrays):
+    """CRC32 over the replay's arrays by name; the `.h5` records it, under its own checksum."""
+    crc = 0
+    for name in sorted(arrays):
+        crc = zlib.crc32(name.encode(), crc)
+        crc = zlib.crc32(np.ascontiguousarray(arrays[name]).tobytes(), crc)
+    return crc
+
+
+def _read_replay(replay, meta):
+    """The arrays of the replay file `replay`, when they are the ones its checkpoint's save
+    wrote (save id and CRC32); ValueError saying why not."""
+    try:
+        with np.load(replay, allow_pickle=False) as handle:
+            arrays = {name: handle[name] for name in handle.files}
+    except Exception as error:  # BadZipFile, EOFError, zlib.error, ...: a damaged file
+        raise ValueError(f"damaged: {type(error).__name__}") from None
+    if str(arrays.pop("save_id", "")) != meta["save_id"]:
+        raise ValueError("it was saved with another checkpoint")
+    expected = meta.get("replay_crc32")  # none before version 0.3.1
+    if expected is not None and _replay_checksum(arrays) != expected:
+        raise ValueError("checksum mismatch: damaged or edited")
+    return arrays
 
 
 def fsync_rename(tmp, path):
@@ -157,8 +183,10 @@ def save(path, agent, state, with_replay=False, episode=None):
     _settle_replay(path)
     try:
         if with_replay:
+            arrays = agent.memory.state_dict()
+            state = {**state, "replay_crc32": _replay_checksum(arrays)}
             with open(tmp_replay, "wb") as handle:
-                np.savez(handle, save_id=np.array(save_id), **agent.memory.state_dict())
+                np.savez(handle, save_id=np.array(save_id), **arrays)
             fsync_rename(tmp_replay, _next_replay_path(path))
         _write_h5(tmp, agent, state, with_replay, episode, save_id)
         fsync_rename(tmp, path)  # the commit point
@@ -236,42 +264,83 @@ def inspect(path, reports=None):
         _refuse(path, "is a folder; give the checkpoint file inside it, e.g. checkpoint.h5")
     try:
         handle = h5py.File(path, "r")
-    except OSError:
+    except Exception:  # OSError; a flipped bit in HDF5's own structures may be anything
         _refuse(path, "not a readable HDF5 file (truncated or not a checkpoint); "
                       "use an earlier checkpoint or start a new run")
-    with handle:
-        if GROUP not in handle or "model_config" not in handle.attrs:
-            _refuse(path, "not a checkpoint of this tool (no agent state in it)")
-        group = handle[GROUP]
-        if not group.attrs.get("complete", False):
-            _refuse(path, "incomplete checkpoint (the write was interrupted); use an earlier one")
-        try:
-            meta = json.loads(group.attrs["meta"])
-            if meta.get("format") not in READABLE:  # another format may check itself otherwise
-                _refuse(path, f"checkpoint format {meta.get('format')} (tool version "
-                              f"{meta.get('version')}); this tool (version {VERSION}) reads "
-                              f"formats {', '.join(map(str, READABLE))}")
-            _check_layers(path, json.loads(handle.attrs["model_config"]))
-            crc = _checksum(handle, attributes=meta["format"] >= 2)
-            if crc != int(group.attrs["crc32"]):
-                _refuse(path, "checksum mismatch: the file is damaged or was edited; use an "
-                              "earlier checkpoint")
-            settings = _settings(path, group.attrs["settings"], reports)
-        except UserError:
-            raise
-        except Exception as error:  # any damage inside the file
-            _refuse(path, f"damaged checkpoint ({type(error).__name__}); use an earlier one")
-    return meta, settings
+    try:
+        with handle:
+            return _verified(path, handle, reports)
+    except UserError:
+        raise
+    except Exception as error:  # any damage inside the file (h5py: RuntimeError, KeyError, ...)
+        _refuse(path, f"damaged checkpoint ({type(error).__name__}); use an earlier one")
+
+
+def _verified(path, handle, reports):
+    if GROUP not in handle or "model_config" not in handle.attrs:
+        _refuse(path, "not a checkpoint of this tool (no agent state in it)")
+    group = handle[GROUP]
+    if not group.attrs.get("complete", False):
+        _refuse(path, "incomplete checkpoint (the write was interrupted); use an earlier one")
+    meta = json.loads(group.attrs["meta"])
+    if meta.get("format") not in READABLE:  # another format may check itself otherwise
+        _refuse(path, f"checkpoint format {meta.get('format')} (tool version "
+                      f"{meta.get('version')}); this tool (version {VERSION}) reads "
+                      f"formats {', '.join(map(str, READABLE))}")
+    model_config = json.loads(handle.attrs["model_config"])
+    if not isinstance(model_config, dict) or not model_config.get("config"):
+        _refuse(path, "its network has no layers (an empty model configuration); use an "
+                      "earlier checkpoint")
+    _check_layers(path, model_config)
+    if _checksum(handle, attributes=meta["format"] >= 2) != int(group.attrs["crc32"]):
+        _refuse(path, "checksum mismatch: the file is damaged or was edited; use an "
+                      "earlier checkpoint")
+    _check_counters(path, meta)
+    return meta, _settings(path, group.attrs["settings"], reports)
+
+
+def _count(value):
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _number(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and value == value
+
+
+# what each counter of a checkpoint must be, where it has it (older formats lack some)
+COUNTERS = {
+    "step_count": ("a count", _count), "training_count": ("a count", _count),
+    "episode": ("a count", _count), "total_action": ("a count above 0", lambda v: _count(v) and v > 0),
+    "input_dimension": ("a list of sizes", lambda v: isinstance(v, list) and len(v) > 0
+                        and all(_count(x) and x > 0 for x in v)),
+    "epsilon": ("a number from 0 to 1", lambda v: _number(v) and 0 <= v <= 1),
+    "best_mean": ("a number", _number), "wall_time": ("seconds", lambda v: _number(v) and v >= 0),
+    "eval_pending": ("true or false", lambda v: isinstance(v, bool)),
+    "replay_saved": ("true or false", lambda v: isinstance(v, bool)),
+    "save_id": ("text", lambda v: isinstance(v, str)),
+    "best_path": ("a path or null", lambda v: v is None or isinstance(v, str)),
+    "replay_crc32": ("a checksum", _count),
+}
+
+
+def _check_counters(path, meta):
+    """The counters pass the checks settings pass: a file re-signed with a negative step
+    count or an epsilon of 3 is refused here, before any of it is used."""
+    for name, (what, ok) in COUNTERS.items():
+        if name in meta and not ok(meta[name]):
+            _refuse(path, f"its {name} is {meta[name]!r}, not {what}; the file was edited: "
+                          f"use an earlier checkpoint")
 
 
 def _settings(path, text, reports):
-    """The saved settings as the Config of the report they name (version 0.1's upgraded)."""
+    """The saved settings as the Config of the report they name (version 0.1's upgraded),
+    validated as --set values are."""
     try:
         text = upgrade_settings(text)
         name = json.loads(text)["report"]
         return reports_module.find(name, reports or {}).config_class.from_json(text)
     except UserError as error:
-        _refuse(path, str(error))
+        _refuse(path, f"its stored settings are refused: {error}")
     except ImportError as error:  # the report's package, not the file
         _refuse(path, f"its report's package cannot be imported ({error}); reinstall it")
 
@@ -285,55 +354,94 @@ def check_fits(path, meta, input_dimension, total_action, env_id):
                         f"{here[1]} actions; use a checkpoint made for {env_id}")
 
 
-def read_episode(path):
+def _same_save(path, group, meta):
+    """The file at `path` is still the one `inspect` read: no other process saved over it
+    since (a --load from a folder that another run writes)."""
+    if json.loads(group.attrs["meta"]).get("save_id") != meta.get("save_id"):
+        raise UserError(f"{path} was saved over while this run read it (another process "
+                        f"writes that folder); load it again when that process is done")
+
+
+def read_episode(path, meta):
     """The game in progress saved with a checkpoint, (plain values, arrays), or None."""
-    with h5py.File(path, "r") as handle:
-        group = handle[GROUP]
+    with _agent_group(path, meta) as group:
         if "episode" not in group:
             return None
         sub = group["episode"]
         return json.loads(sub.attrs["values"]), {name: sub[name][()] for name in sub}
 
 
+def load_network(path):
+    """The online network of an inspected checkpoint; one line where Keras cannot rebuild it
+    (a layer class this Keras does not have, a configuration that does not build)."""
+    import keras
+    try:
+        return keras.models.load_model(path, compile=False, safe_mode=True)
+    except Exception as error:
+        first = str(error).strip().splitlines()[0][:160] if str(error).strip() else ""
+        _refuse(path, f"its network cannot be rebuilt by Keras {keras.__version__} "
+                      f"({type(error).__name__}: {first}); use an earlier checkpoint")
+
+
+@contextlib.contextmanager
+def _agent_group(path, meta):
+    """The agent group of the save that `inspect` read, open for reading; one line where the
+    file no longer gives what it should (h5py's KeyError, RuntimeError, OSError)."""
+    try:
+        with h5py.File(path, "r") as handle:
+            group = handle[GROUP]
+            _same_save(path, group, meta)
+            yield group
+    except UserError:
+        raise
+    except Exception as error:
+        _refuse(path, f"damaged checkpoint ({type(error).__name__}); use an earlier one")
+
+
+def _read_state(path, meta):
+    """(target weights, optimizer values, RNG state, test RNG state or None)."""
+    with _agent_group(path, meta) as group:  # after the model's read: both were this save's
+        test_rng = json.loads(group.attrs["test_rng"]) if "test_rng" in group.attrs else None
+        return (_read_arrays(group, "target_weights"), _read_arrays(group, "optimizer"),
+                json.loads(group.attrs["rng"]), test_rng)
+
+
 def restore(path, agent, meta, with_replay=True):
     """Load weights, target, optimizer, counters, RNG and (if saved and matching) the replay.
     Returns a note about the replay for the log."""
-    import keras
-    loaded = keras.models.load_model(path, compile=False, safe_mode=True)
+    loaded = load_network(path)
     networks = agent.networks
     shapes = [w.shape for w in networks.model.get_weights()]
     if [w.shape for w in loaded.get_weights()] != shapes:
         raise UserError(f"{path}: its network's layers do not match the settings stored with it")
+    target, optimizer_values, rng, test_rng = _read_state(path, meta)
+    if len(optimizer_values) != len(networks.optimizer.variables):
+        raise UserError(f"{path}: optimizer state does not fit (optimizer setting changed?)")
     networks.set_weights(loaded.get_weights())
-    with h5py.File(path, "r") as handle:
-        group = handle[GROUP]
-        networks.target_model.set_weights(_read_arrays(group, "target_weights"))
-        optimizer_values = _read_arrays(group, "optimizer")
-        if len(optimizer_values) != len(networks.optimizer.variables):
-            raise UserError(f"{path}: optimizer state does not fit (optimizer setting changed?)")
-        for variable, value in zip(networks.optimizer.variables, optimizer_values):
-            variable.assign(value)
-        if networks.config.lr_decay_steps is None:  # a constant rate: the settings' (--set) wins
-            networks.optimizer.learning_rate = networks.config.learning_rate
-        agent.rng.bit_generator.state = json.loads(group.attrs["rng"])
-        if "test_rng" in group.attrs:
-            agent.test_rng.bit_generator.state = json.loads(group.attrs["test_rng"])
+    networks.target_model.set_weights(target)
+    for variable, value in zip(networks.optimizer.variables, optimizer_values):
+        variable.assign(value)
+    if networks.config.lr_decay_steps is None:  # a constant rate: the settings' (--set) wins
+        networks.optimizer.learning_rate = networks.config.learning_rate
+    agent.rng.bit_generator.state = rng
+    if test_rng is not None:
+        agent.test_rng.bit_generator.state = test_rng
     agent.step_count = int(meta["step_count"])
     agent.training_count = int(meta["training_count"])
     agent.update_epsilon()
-    if not with_replay:
-        return None
+    return _restore_replay(path, agent, meta) if with_replay else None
+
+
+def _restore_replay(path, agent, meta):
     if not meta.get("replay_saved"):
         return "replay memory not saved with this checkpoint: it starts empty"
-    replay = _replay_of(path, meta["save_id"])
-    if replay is None:
-        return (f"{replay_path(path).name} is missing or belongs to another save: replay memory "
-                f"starts empty")
-    with np.load(replay, allow_pickle=False) as arrays:
-        try:
-            agent.memory.load_state_dict(arrays)
-        except ValueError as error:
-            return f"{replay.name} not used ({error}): replay memory starts empty"
+    replay = _replay_of(path, meta["save_id"]) or replay_path(path)
+    if not replay.exists():
+        return f"{replay.name} is missing: replay memory starts empty"
+    try:
+        agent.memory.load_state_dict(_read_replay(replay, meta), agent.total_action)
+    except ValueError as error:
+        return f"{replay.name} not used ({error}): replay memory starts empty"
     return f"replay memory restored: {len(agent.memory):,} transitions"
 
 

@@ -10,6 +10,7 @@ import contextlib
 import json
 import logging
 import os
+import signal
 import sys
 import tempfile
 import time
@@ -27,7 +28,7 @@ from keras_dqn import report as reports_module
 from keras_dqn import training
 from keras_dqn import video
 from keras_dqn.config import VERSION, apply_overrides, show
-from keras_dqn.errors import SecondInterrupt, TrainingError, UserError
+from keras_dqn.errors import SecondInterrupt, Terminated, TrainingError, UserError, stop_on_sigterm
 from keras_dqn.lanes import Lanes
 from keras_dqn.run_folder import Run, sole_writer
 
@@ -353,7 +354,7 @@ def train_in(run_dir, args, report, config, meta):
             args.episodes, report.callbacks(config, run_callbacks(args, config, eval_env,
                                                                   report.plots, run_dir)),
             stop, config.seed + agent.step_count,
-            checkpoint.read_episode(args.load) if meta else None, report.learn_reward)
+            checkpoint.read_episode(args.load, meta) if meta else None, report.learn_reward)
         if summary["checkpoint"] is None:  # the line above says why
             raise TrainingError(unsaved(run_dir, summary))
         print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "
@@ -419,12 +420,10 @@ def final_test_due(config, agent, summary):
 def final_test(report, agent, config, run_dir, record, summary, stop):
     """Test for final_eval_episodes (with the best evaluation's weights when final_eval_best,
     the assignment's best_weights) and say whether the env is solved."""
-    import keras  # TensorFlow is loaded by now (build_agent)
     source, best = "the final weights", summary.get("best_path")
     if config.final_eval_best and best and Path(best).exists():
         checkpoint.inspect(best, {report.name: report})  # complete and undamaged, or one line
-        agent.networks.set_weights(
-            keras.models.load_model(best, compile=False, safe_mode=True).get_weights())
+        agent.networks.set_weights(checkpoint.load_network(best).get_weights())
         source = f"the best weights ({Path(best).name})"
     env, pipeline = evaluation_env(report, config, run_dir, record, prefix="final-test")
     try:
@@ -473,10 +472,11 @@ def plot_command(argv, prog="main.py"):
     return 0
 
 
-def guarded(command, interrupted="stopped during start-up (interrupted); nothing was written"):
+def guarded(command, interrupted="stopped during start-up ({}); nothing was written"):
     """Run `command()`: a user mistake is one line on stderr and exit 2, a TrainingError exit 1,
     an interrupt that reaches here (before the stop flag takes signals over, or its second
-    one) a line saying which and exit 130."""
+    one) a line saying which and exit 130 (143 for SIGTERM)."""
+    stop_on_sigterm()
     try:
         return command()
     except UserError as error:
@@ -485,8 +485,11 @@ def guarded(command, interrupted="stopped during start-up (interrupted); nothing
     except SecondInterrupt:
         print("stopped at once (second interrupt): no new checkpoint", file=sys.stderr)
         return 130
+    except Terminated:
+        print(interrupted.format("SIGTERM"), file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
-        print(interrupted, file=sys.stderr)
+        print(interrupted.format("interrupted"), file=sys.stderr)
         return 130
     except TrainingError as error:
         print(f"error: {error}", file=sys.stderr)
@@ -497,6 +500,6 @@ def main(argv=None, reports=None, prog="main.py", epilog=None, default_preset="t
     argv = sys.argv[1:] if argv is None else argv
     reports = reports or {}
     if argv and argv[0] == "plot":
-        return guarded(lambda: plot_command(argv[1:], prog), "plot stopped (interrupted)")
+        return guarded(lambda: plot_command(argv[1:], prog), "plot stopped ({})")
     return guarded(lambda: run(parse_args(argv, prog, epilog, reports, default_preset), reports,
                                default_preset))

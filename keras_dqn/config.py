@@ -206,6 +206,7 @@ def _check_limits(name, value, limits):
         if not limits["optional"]:
             raise UserError(f"{name}=none: this setting needs a value")
         return
+    _check_kind(name, value, limits["kind"])
     if isinstance(value, float) and not math.isfinite(value):
         raise UserError(f"{name}={value}: must be a finite number")
     if limits["choices"] is not None and value not in limits["choices"]:
@@ -219,6 +220,20 @@ def _check_limits(name, value, limits):
             unset = ", or none" if limits["optional"] else ""
             shown = f"{bound:g}" if isinstance(bound, float) else f"{bound}"
             raise UserError(f"{name}={value}: {words} {shown}{unset}")
+
+
+def _is_int(value):
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_kind(name, value, kind):
+    """The setting's type, as a checkpoint's JSON may not give it: a bool is not an int, an
+    int may stand for a float, a tuple holds ints."""
+    ok = {int: _is_int, float: lambda v: _is_int(v) or isinstance(v, float),
+          tuple: lambda v: isinstance(v, tuple) and all(map(_is_int, v))}.get(
+        kind, lambda v: isinstance(v, kind))(value)
+    if not ok:
+        raise UserError(f"{name}={value!r}: expected {kind.__name__}")
 
 
 PRESETS = {

@@ -73,6 +73,9 @@ class Watchdog(gym.Wrapper):
             info = {**info, "watchdog": True}
         return observation, reward, terminated, truncated, info
 
+    def protocol_note(self):
+        return f"a game ended after {self.limit:,} steps of an unchanged screen"
+
     def get_state(self):
         return {"unchanged": self.unchanged}, {"last": np.asarray(self.last)}
 

@@ -1,5 +1,7 @@
 """The exceptions main turns into one line on stderr: a user mistake (exit 2) and a training
 fault (exit 1)."""
+import signal
+
 import numpy as np
 
 
@@ -21,3 +23,20 @@ def check_losses(losses, where):
 
 class SecondInterrupt(KeyboardInterrupt):
     """A second Ctrl-C while the first one's checkpoint and stop are under way: stop at once."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM before the training loop takes the signals over (during start-up)."""
+
+
+def _terminated(signum, frame):
+    raise Terminated
+
+
+def stop_on_sigterm():
+    """From here until the loop's own handler: SIGTERM unwinds the start-up as Ctrl-C does,
+    so the folder it made and its lock file go and a line says so (by default it would kill
+    the process where it stands). Only the main thread may set a handler."""
+    import threading
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminated)

@@ -1,9 +1,10 @@
 """The thesis's `evaluate` (chapter 5.4.4): the agent plays with epsilon_test, and what its
 scores say (or that a stop cut the test short, so they say nothing); and the protocol a test
 ran under, in words."""
+import gymnasium as gym
 import numpy as np
 
-from keras_dqn.environment import Watchdog, find_wrapper, frames_per_step
+from keras_dqn.environment import frames_per_step
 
 
 def evaluate(agent, env, pipeline, episodes=None, frames=None, stop=None, seed=None):
@@ -65,29 +66,43 @@ def describe(result, what="test"):
 
 
 def protocol(config, env, episodes):
-    """The test's protocol in words, as papers state it: the episodes, epsilon, what a game
-    is, the scores, the cap on a game's length and ALE's sticky actions."""
-    base, parts = env.unwrapped, [f"{episodes} episode{'s' if episodes != 1 else ''}",
-                             f"epsilon {config.epsilon_test:g}"]
-    ale = getattr(base, "ale", None)
-    if ale is not None:
-        frames = ale.getInt("max_num_frames_per_episode")
-        parts.append("whole games (every life)")
-        parts.append("scores unclipped")
-        per_step = frames_per_step(env)
-        if frames and per_step:
-            parts.append(f"a game capped at {frames // per_step:,} agent steps ({frames:,} frames)")
-        elif frames:
-            parts.append(f"a game capped at {frames:,} frames")
-        parts.append(f"sticky actions {ale.getFloat('repeat_action_probability'):g}")
-    else:
-        parts.append("scores unclipped")
-        limit = env.spec.max_episode_steps if env.spec else None
-        if limit:
-            parts.append(f"a game capped at {limit:,} env steps")
+    """The test's protocol in words, as papers state it, each part read from the env built:
+    the episodes, epsilon, what a game is, the scores, the cap on a game's length, ALE's
+    sticky actions and whatever a wrapper says of itself (`protocol_note`)."""
+    layers = list(wrappers(env))
+    parts = [f"{episodes} episode{'s' if episodes != 1 else ''}",
+             f"epsilon {config.epsilon_test:g}"]
+    ale = getattr(env.unwrapped, "ale", None)
+    if ale is not None:  # the attribute as gymnasium's AtariPreprocessing names it
+        parts.append("a game ends at each lost life"
+                     if any(getattr(layer, "terminal_on_life_loss", False) for layer in layers)
+                     else "whole games (every life)")
+    parts.append(_scores(layers))
+    parts += _cap(env, ale)
     if config.action_repeat > 1 and ale is None:
         parts.append(f"{config.action_repeat} env steps per agent step")
-    watchdog = find_wrapper(env, Watchdog)
-    if watchdog is not None:
-        parts.append(f"a game ended after {watchdog.limit:,} steps of an unchanged screen")
-    return ", ".join(parts)
+    return ", ".join(parts + [layer.protocol_note() for layer in layers
+                              if hasattr(layer, "protocol_note")])
+
+
+def wrappers(env):
+    """The env and every layer under it, outermost first."""
+    while env is not None:
+        yield env
+        env = getattr(env, "env", None)
+
+
+def _scores(layers):
+    changed = [type(layer).__name__ for layer in layers if isinstance(layer, gym.RewardWrapper)]
+    return f"scores as {', '.join(changed)} changes them" if changed else "scores unclipped"
+
+
+def _cap(env, ale):
+    if ale is None:
+        limit = env.spec.max_episode_steps if env.spec else None
+        return [f"a game capped at {limit:,} env steps"] if limit else []
+    frames, per_step = ale.getInt("max_num_frames_per_episode"), frames_per_step(env)
+    sticky = [f"sticky actions {ale.getFloat('repeat_action_probability'):g}"]
+    if frames and per_step:
+        return [f"a game capped at {frames // per_step:,} agent steps ({frames:,} frames)"] + sticky
+    return ([f"a game capped at {frames:,} frames"] if frames else []) + sticky

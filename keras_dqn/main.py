@@ -4,6 +4,8 @@ packages it knows."""
 import importlib
 import sys
 
+from keras_dqn.errors import Terminated, stop_on_sigterm
+
 # The report packages this command knows, by report name: each is imported only when its
 # preset is named (`--config car_racing`) or its checkpoint loaded, so the core never
 # imports a report and a report never imports this file.
@@ -19,8 +21,12 @@ REPORTS = {name: _lazy(package) for name, package in REPORT_PACKAGES.items()}
 
 def main(argv=None, prog="main.py"):
     argv = sys.argv[1:] if argv is None else argv
-    try:  # Ctrl-C while the imports run (seconds on a slow machine) is one line too
+    stop_on_sigterm()
+    try:  # Ctrl-C or SIGTERM while the imports run (seconds on a slow machine): one line too
         from keras_dqn import cli
+    except Terminated:
+        print("stopped during start-up (SIGTERM); nothing was written", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("stopped during start-up (interrupted); nothing was written", file=sys.stderr)
         return 130

@@ -55,15 +55,19 @@ def read_log(path):
         return list(csv.DictReader(handle))
 
 
+def log_rows(path, then="give a run folder made by training"):
+    """`read_log`, or a UserError naming the file where it cannot be read as a CSV."""
+    try:
+        return read_log(path)
+    except (OSError, UnicodeDecodeError, csv.Error) as error:
+        why = getattr(error, "strerror", None) or error
+        raise UserError(f"{path}: not readable as a log.csv ({why}); {then}") from None
+
+
 def log_columns(path, **kinds):
     """The named columns of a log.csv, each parsed by its kind (`steps=int`): a UserError that
     names the file and the row where it is not a log this tool wrote, never a traceback."""
-    try:
-        rows = read_log(path)
-    except (OSError, UnicodeDecodeError, csv.Error) as error:
-        why = getattr(error, "strerror", None) or error
-        raise UserError(f"{path}: not readable as a log.csv ({why}); give a run folder made by "
-                        f"training") from None
+    rows = log_rows(path)
     columns = {name: [] for name in kinds}
     for number, row in enumerate(rows, start=2):  # the header is line 1
         try:

@@ -50,25 +50,24 @@ class Run:
 
     def open_log(self, step_count):
         """Continue log.csv: rows after the checkpoint's step (an interrupted tail) are dropped,
-        by an atomic rewrite, so a kill at any moment leaves the old log or the new one."""
+        by an atomic rewrite, so a kill at any moment leaves the old log or the new one. A row
+        that is not this tool's is refused before anything changes; so is a disk that cannot
+        take the rewrite."""
         path = self.dir / "log.csv"
-        rows = plotting.read_log(path) if path.exists() else []
+        rows = plotting.log_rows(path, "mend it or move it away to resume") if path.exists() else []
         torn = path.exists() and _torn_tail(path)
         whole = rows[:-1] if torn else rows  # a row cut off mid-write is not kept
-        kept = [r for r in whole if None not in r.values() and all(r.get(k) for k in LOG_FIELDS)
-                and int(r["steps"]) <= step_count]
+        complete = [r for r in whole if all(r.get(k) not in (None, "") for k in LOG_FIELDS)]
+        _check_numbers(path, complete)
+        kept = [r for r in complete if int(r["steps"]) <= step_count]
         self.scores = [float(r["score"]) for r in kept]
-        if not path.exists() or torn or len(kept) < len(rows):
-            tmp = path.with_name("log.csv.partial")
-            try:
-                with open(tmp, "w", newline="") as handle:
-                    writer = csv.DictWriter(handle, LOG_FIELDS)
-                    writer.writeheader()
-                    writer.writerows({k: r[k] for k in LOG_FIELDS} for r in kept)
-                checkpoint.fsync_rename(tmp, path)
-            finally:
-                tmp.unlink(missing_ok=True)
-        self.log_file = open(path, "a", newline="")
+        try:
+            if not path.exists() or torn or len(kept) < len(rows):
+                _rewrite_log(path, kept)
+            self.log_file = open(path, "a", newline="")
+        except OSError as error:
+            raise UserError(f"{path} cannot be written ({error.strerror or error}); it is as "
+                            f"it was: free some space, or resume into another --run-dir") from None
         self.log = csv.DictWriter(self.log_file, LOG_FIELDS)
 
     def log_episode(self, row):
@@ -98,35 +97,41 @@ class Run:
 def sole_writer(run_dir):
     """Held while this process writes `run_dir`, from before it reads or checks anything there
     until its last write: another process asking for the folder meanwhile gets one line naming
-    the holder, and changes nothing. The lock is an flock on the folder itself, which the OS
-    drops when its holder dies, however it dies (kill -9 included); RUN/writer.pid names the
-    holder while it runs. A folder this process made is removed if it is still empty at the
-    end (a refused or interrupted start). Where the file system has no flock (Windows, NFS
-    between machines) one writer a folder is left to the user, and a line says so."""
+    the holder, and changes nothing. The lock is an flock on RUN/writer.pid, which names the
+    holder; the OS drops it when its holder dies, however it dies (kill -9 included), and
+    NFS clients hold it on the server (Linux sends an flock there as a whole-file lock). A
+    folder this process made is removed if it is still empty at the end (a refused or
+    interrupted start). Where there is no flock (Windows, or a file system without locks) one
+    writer a folder is left to the user, and a line says so."""
     run_dir = Path(run_dir)
+    made = _writable(_make, run_dir)
     try:
-        made = _make(run_dir)
-    except OSError as error:
-        raise UserError(f"run folder {run_dir} is not writable ({error.strerror}); choose "
-                        f"another with --run-dir") from None
-    handle, wrote = _lock(run_dir), False  # a refusal here leaves the holder's folder alone
+        handle = _writable(_lock, run_dir)  # a refusal here leaves the holder's folder alone
+    except UserError:
+        if made:  # no holder can be inside a folder this process made and could not lock
+            with contextlib.suppress(OSError):
+                run_dir.rmdir()
+        raise
     try:
-        try:
-            wrote = True  # a write the disk cut short leaves the file: it goes too
-            (run_dir / WRITER).write_text(f"{os.getpid()}\n")
-        except OSError as error:  # read-only, or a full disk
-            raise UserError(f"run folder {run_dir} is not writable ({error.strerror}); choose "
-                            f"another with --run-dir") from None
+        _writable(_claim, run_dir, handle)
         yield run_dir
     finally:  # while the lock is still held: no other process is inside the folder
-        if wrote:
-            with contextlib.suppress(OSError):
-                (run_dir / WRITER).unlink()
+        with contextlib.suppress(OSError):  # a write the disk cut short goes too
+            (run_dir / WRITER).unlink()
         if made:
             with contextlib.suppress(OSError):  # only an empty folder goes
                 run_dir.rmdir()
         if handle is not None:
             os.close(handle)
+
+
+def _writable(step, run_dir, *args):
+    """`step(run_dir, ...)`, with an OSError (read-only, a full disk) as one line."""
+    try:
+        return step(run_dir, *args)
+    except OSError as error:
+        raise UserError(f"run folder {run_dir} is not writable ({error.strerror}); choose "
+                        f"another with --run-dir") from None
 
 
 def _make(run_dir):
@@ -141,32 +146,79 @@ def _make(run_dir):
     return True
 
 
+def _claim(run_dir, handle):
+    """Write this process's pid into RUN/writer.pid (through the locked descriptor)."""
+    line = f"{os.getpid()}\n".encode()
+    if handle is None:
+        (run_dir / WRITER).write_bytes(line)
+        return
+    os.ftruncate(handle, 0)
+    os.write(handle, line)
+
+
 def _lock(run_dir):
-    """A descriptor of `run_dir` holding its exclusive flock, or None where flock is missing;
-    UserError when another process holds it."""
+    """A descriptor of RUN/writer.pid holding its exclusive flock, or None where there is no
+    flock; UserError when another process holds it."""
     try:
         import fcntl
     except ImportError:
         print(f"note: {run_dir} cannot be locked on this OS: keep to one process a run folder",
               flush=True)
         return None
-    handle = os.open(run_dir, os.O_RDONLY)
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(handle)
+    path = run_dir / WRITER
+    while True:
+        handle = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            holder = f"pid {int((run_dir / WRITER).read_text())}"
-        except (OSError, ValueError):
-            holder = "pid not known yet"
-        raise UserError(f"{run_dir} is being written by another process ({holder}); wait for "
-                        f"it to end, or choose another --run-dir") from None
-    except OSError as error:  # a file system without flock: go on unlocked, and say so
-        os.close(handle)
-        print(f"note: {run_dir} cannot be locked ({error.strerror}): keep to one process a "
-              f"run folder", flush=True)
-        return None
-    return handle
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(handle)
+            raise UserError(f"{run_dir} is being written by another process ({_holder(path)}); "
+                            f"wait for it to end, or choose another --run-dir") from None
+        except OSError as error:  # a file system without locks: go on unlocked, and say so
+            os.close(handle)
+            print(f"note: {run_dir} cannot be locked ({error.strerror}): keep to one process "
+                  f"a run folder", flush=True)
+            return None
+        if _still_there(handle, path):
+            return handle
+        os.close(handle)  # its holder removed it as it ended: lock the one there now
+
+
+def _still_there(handle, path):
+    try:
+        return os.stat(path).st_ino == os.fstat(handle).st_ino
+    except FileNotFoundError:
+        return False
+
+
+def _holder(path):
+    try:
+        return f"pid {int(path.read_text())}"
+    except (OSError, ValueError):
+        return "pid not known yet"
+
+
+def _check_numbers(path, rows):
+    """A UserError naming the first row whose steps or score is not a number."""
+    for row in rows:
+        for name, kind in (("steps", int), ("score", float)):
+            try:
+                kind(row[name])
+            except ValueError:
+                raise UserError(f"{path}: episode {row['episode']} has {name}={row[name]!r}, "
+                                f"not a number; mend or delete that row to resume") from None
+
+
+def _rewrite_log(path, rows):
+    tmp = path.with_name("log.csv.partial")
+    try:
+        with open(tmp, "w", newline="") as handle:
+            writer = csv.DictWriter(handle, LOG_FIELDS)
+            writer.writeheader()
+            writer.writerows({k: r[k] for k in LOG_FIELDS} for r in rows)
+        checkpoint.fsync_rename(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _torn_tail(path):

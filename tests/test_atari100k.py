@@ -120,3 +120,27 @@ def test_the_preset_trains_on_another_game_and_its_tests_state_their_protocol(tm
     assert tested.returncode == 0, tested.stderr[-2000:]
     assert "\nprotocol: 1 episode, epsilon 0.001" in tested.stdout
     assert "sticky actions 0" in json.loads(tested.stdout.strip().splitlines()[-1])["protocol"]
+
+
+def test_each_part_of_the_protocol_is_read_from_the_env():
+    """Where a part is false for the env built, the line says what is true instead: a wrapper
+    that ends a game at a lost life, one that changes the scores, one that ends games early."""
+    import ale_py
+    import gymnasium as gym
+
+    from keras_dqn.car_racing.car_dqn import EarlyStop
+    gym.register_envs(ale_py)
+    config = preset("atari100k")
+    class LifeLossEnds(gym.Wrapper):  # as gymnasium's AtariPreprocessing names it
+        terminal_on_life_loss = True
+    env = LifeLossEnds(gym.make("ALE/Pong-v5"))
+    clipped = gym.wrappers.ClipReward(env, -1, 1)
+    assert protocol(config, clipped, 5).startswith(
+        "5 episodes, epsilon 0.001, a game ends at each lost life, scores as ClipReward changes "
+        "them, a game capped at 27,000 agent steps (108,000 frames), sticky actions 0.25")
+    env.close()
+    cartpole = EarlyStop(gym.make("CartPole-v1"), 8, grace=50)
+    assert protocol(preset("cartpole"), cartpole, 1) == (
+        "1 episode, epsilon 0, scores unclipped, a game capped at 500 env steps, a game ended "
+        "by 8 negative rewards in a row after its first 50 steps")
+    cartpole.close()

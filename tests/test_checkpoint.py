@@ -175,7 +175,7 @@ def test_the_log_rewrite_on_resume_is_atomic(tmp_path, monkeypatch):
     def killed(self, rows):
         raise OSError("killed")
     monkeypatch.setattr(csv.DictWriter, "writerows", killed)
-    with pytest.raises(OSError):
+    with pytest.raises(UserError, match=r"log.csv cannot be written \(killed\); it is as it was"):
         run_folder.Run(tmp_path).open_log(step_count=30)  # rows after step 30 are dropped
     assert log.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["log.csv"]
     monkeypatch.undo()

@@ -1,8 +1,10 @@
 """Nothing lost: a run killed (SIGKILL) at random moments, checkpoint writes included, always
 leaves a newest checkpoint that loads and resumes. The bench (`bench/bench_kill.py`) runs 20
 such trials; CI runs a few."""
+import contextlib
 import os
 import random
+import shutil
 import re
 import signal
 import subprocess
@@ -198,22 +200,37 @@ def test_one_writer_per_run_folder_and_kill_9_frees_it(tmp_path):
     assert not (tmp_path / "writer.pid").exists()  # the resume's own, removed as it ended
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A real file system of 64 KiB (tmpfs), where a CartPole run's log fits and its checkpoint
-    does not; skipped where this process may not mount one (mounting needs root)."""
-    where = tmp_path / "disk"
+@contextlib.contextmanager
+def tmpfs(where, size):
+    """A real file system of `size` (tmpfs) at `where`; the test is skipped where this process
+    may not mount one (mounting needs root)."""
     where.mkdir()
     try:
-        mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(where)],
-                                 capture_output=True, text=True, timeout=30)
+        mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs",
+                                  str(where)], capture_output=True, text=True, timeout=30)
     except FileNotFoundError:
         pytest.skip("no mount command here: the full-disk test needs a small tmpfs")
     if mounted.returncode:
         pytest.skip(f"cannot mount a small tmpfs here ({mounted.stderr.strip()}): the "
                     f"full-disk test needs root")
-    yield where
-    subprocess.run(["umount", str(where)], capture_output=True, timeout=30)
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", str(where)], capture_output=True, timeout=30)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """64 KiB, where a CartPole run's log fits and its checkpoint does not."""
+    with tmpfs(tmp_path / "disk", "64k") as where:
+        yield where
+
+
+def fill(disk, leave=0):
+    """Fill `disk` but for `leave` bytes."""
+    stats = os.statvfs(disk)
+    with open(disk / "filler", "wb") as filler:
+        filler.write(b"\0" * (stats.f_bavail * stats.f_frsize - leave))
 
 
 def test_a_full_disk_is_a_non_zero_exit_with_one_line_saying_what_is_left(small_disk):
@@ -257,3 +274,89 @@ def test_a_refused_writer_leaves_the_holders_folder_alone(tmp_path):
                 pass
         assert sorted(p.name for p in folder.iterdir()) == ["writer.pid"]
     assert not folder.exists() and (tmp_path / "a").exists()
+
+
+def test_a_resume_onto_a_full_disk_is_one_line_and_leaves_the_log_as_it_was(tmp_path):
+    """The resume's lock file takes the disk's last page and the log's rewrite (a torn last
+    row to drop) finds none: one line, exit 2, every file as it was."""
+    made = tmp_path / "made"
+    assert run_here("--config", "cartpole", "--seed", "0", "--steps", "300", "--run-dir", made,
+                    "--set", "tensorboard=0").returncode == 0
+    with tmpfs(tmp_path / "disk", "4m") as disk:
+        run = disk / "run"
+        shutil.copytree(made, run)
+        with open(run / "log.csv", "a") as log:
+            log.write("99,12")  # a row a kill cut off: resuming rewrites the log without it
+        before = {path.name: path.read_bytes() for path in run.iterdir() if path.is_file()}
+        fill(disk, leave=os.statvfs(disk).f_frsize)
+        out = run_here("--load", run / "checkpoint.h5", "--steps", "50")
+        assert out.returncode == 2, out.stdout[-1000:] + out.stderr[-2000:]
+        assert out.stderr.strip().splitlines() == [
+            f"error: {run / 'log.csv'} cannot be written (No space left on device); it is as "
+            f"it was: free some space, or resume into another --run-dir"]
+        assert {path.name: path.read_bytes() for path in run.iterdir() if path.is_file()} == before
+
+
+# main.py whose start-up, once the run folder is held, says so and then waits in the agent's
+# building, where a SIGTERM finds it
+SLOW_START = r"""
+import sys, time
+sys.path.insert(0, sys.argv[1])
+import main
+from keras_dqn import cli
+building = cli.prepared_agent
+
+def prepared_agent(*args, **kwargs):
+    print("building the agent", flush=True)
+    time.sleep(60)
+    return building(*args, **kwargs)
+
+cli.prepared_agent = prepared_agent
+sys.exit(main.main(sys.argv[2:]))
+"""
+
+
+@pytest.mark.parametrize("fresh", [True, False], ids=["fresh", "resumed"])
+def test_sigterm_during_start_up_is_one_line_and_leaves_nothing(tmp_path, fresh):
+    """SIGTERM before the loop (which then takes SIGTERM as a request to checkpoint and
+    stop): exit 143, one line, and the fresh run's folder gone, a resumed one's unchanged."""
+    run = tmp_path / "run"
+    if not fresh:
+        assert run_here("--config", "cartpole", "--steps", "200", "--run-dir", run,
+                        "--set", "tensorboard=0").returncode == 0
+    before = {p.name: p.read_bytes() for p in run.iterdir()} if not fresh else None
+    args = (["--config", "cartpole", "--run-dir", run] if fresh
+            else ["--load", run / "checkpoint.h5"])
+    process = Running(ROOT, *args, "--steps", "100", code=SLOW_START)
+    process.wait_for("building the agent")
+    process.send(signal.SIGTERM)
+    code, out, err = process.finish()
+    assert code == 143, err[-2000:]
+    assert err.strip().splitlines() == ["stopped during start-up (SIGTERM); nothing was written"]
+    if fresh:
+        assert not run.exists()
+    else:
+        assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+
+
+def test_a_lock_file_its_holder_removed_meanwhile_is_not_the_lock(tmp_path, monkeypatch):
+    """The lock is an flock on RUN/writer.pid, which a holder removes as it ends: a process
+    that opened the old file just before then locks the file that is there now, so two
+    processes never both believe they hold the folder."""
+    import fcntl
+
+    from keras_dqn.run_folder import WRITER, sole_writer
+    (tmp_path / WRITER).write_text("1\n")  # the holder's, about to end
+    locking, locked = fcntl.flock, []
+
+    def flock(handle, operation):
+        locked.append(os.fstat(handle).st_ino)
+        if len(locked) == 1:
+            (tmp_path / WRITER).unlink()  # the holder ends between this open and its lock
+        return locking(handle, operation)
+    monkeypatch.setattr(fcntl, "flock", flock)
+    with sole_writer(tmp_path):
+        assert len(locked) == 2  # the removed file was let go, the new one locked
+        assert os.stat(tmp_path / WRITER).st_ino == locked[1]
+        assert (tmp_path / WRITER).read_text() == f"{os.getpid()}\n"
+    assert not (tmp_path / WRITER).exists()

@@ -159,6 +159,10 @@ class EarlyStop(gym.Wrapper):
             terminated, truncated = (True, False) if self.terminal else (False, True)
         return observation, reward, terminated, truncated, info
 
+    def protocol_note(self):
+        grace = f" after its first {self.grace} steps" if self.grace else ""
+        return f"a game ended by {self.limit} negative rewards in a row{grace}"
+
     def get_state(self):
         return {"negative": self.negative, "steps": self.steps}, {}
 

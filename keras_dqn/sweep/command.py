@@ -261,4 +261,4 @@ def main(argv, reports, default_preset, module, prog):
     mistake one line and exit 2, as every command here."""
     from keras_dqn import cli
     return cli.guarded(lambda: command(argv, reports, default_preset, module, prog),
-                       "sweep stopped during start-up (interrupted)")
+                       "sweep stopped during start-up ({})")

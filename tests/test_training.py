@@ -146,7 +146,7 @@ def test_n_step_returns_through_two_lanes_in_the_training_loop(tmp_path):
     assert returns == pytest.approx((1 - gamma ** steps) / (1 - gamma), rel=1e-6)
     for lane in agent.memory.lanes:
         assert len(lane) > 0
-        idx = lane.sample_indices(64)
+        idx = lane.sample_indices(4 * lane.capacity)  # nearly every sampleable slot
         lane_returns, next_idx, lane_terminal, lane_discounts = lane.n_step_returns(idx)
         k = np.round(np.log(lane_discounts) / np.log(gamma)).astype(int)
         assert ((next_idx - idx) % lane.capacity == k).all()  # bootstraps k steps ahead
@@ -154,6 +154,8 @@ def test_n_step_returns_through_two_lanes_in_the_training_loop(tmp_path):
         last = (idx + k - 1) % lane.capacity
         ended = lane.terminals[last] | ~lane.valid[(last + 1) % lane.capacity]
         assert ended[short].all() and (lane_terminal == lane.terminals[last]).all()
+        newest = (lane.cursor - 1) % lane.capacity  # the open game's newest frame
+        assert not (short & lane.episode_open & (next_idx == newest)).any()  # not cut by it
 
 
 def event_scalars(run_dir):

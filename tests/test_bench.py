@@ -10,26 +10,125 @@ sys.path.insert(0, str(ROOT / "bench"))
 import bench_atari  # noqa: E402
 import bench_classic  # noqa: E402
 
-# rl-baselines3-zoo, hyperparams/dqn.yml, as published
-ZOO = {
-    "cartpole_zoo": dict(n_timesteps=50_000, learning_rate=2.3e-3, batch_size=64,
-                         buffer_size=100_000, learning_starts=1_000, gamma=0.99,
-                         target_update_interval=10, train_freq=256, gradient_steps=128,
-                         exploration_fraction=0.16, exploration_final_eps=0.04),
-    "mountain_car_zoo": dict(n_timesteps=120_000, learning_rate=4e-3, batch_size=128,
-                             buffer_size=10_000, learning_starts=1_000, gamma=0.98,
-                             target_update_interval=600, train_freq=16, gradient_steps=8,
-                             exploration_fraction=0.2, exploration_final_eps=0.07),
-    "lunar_lander_zoo": dict(n_timesteps=100_000, learning_rate=6.3e-4, batch_size=128,
-                             buffer_size=50_000, learning_starts=0, gamma=0.99,
-                             target_update_interval=250, train_freq=4, gradient_steps=-1,
-                             exploration_fraction=0.12, exploration_final_eps=0.1),
-}
+# rl-baselines3-zoo's hyperparams/dqn.yml, the blocks of the envs our *_zoo presets run, as
+# the file has them (github.com/DLR-RM/rl-baselines3-zoo at 22e3ff2, where the file last
+# changed in eec15dc, 2026-04-01). Copied, not retyped: the tests read the values from this
+# text as the zoo does, by the preset's env id.
+ZOO_DQN_YML = """\
+# Almost Tuned
+CartPole-v1:
+  n_timesteps: !!float 5e4
+  policy: 'MlpPolicy'
+  learning_rate: !!float 2.3e-3
+  batch_size: 64
+  buffer_size: 100000
+  learning_starts: 1000
+  gamma: 0.99
+  target_update_interval: 10
+  train_freq: 256
+  gradient_steps: 128
+  exploration_fraction: 0.16
+  exploration_final_eps: 0.04
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Tuned
+MountainCar-v0:
+  n_timesteps: !!float 1.2e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 4e-3
+  batch_size: 128
+  buffer_size: 10000
+  learning_starts: 1000
+  gamma: 0.98
+  target_update_interval: 600
+  train_freq: 16
+  gradient_steps: 8
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.07
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Tuned
+LunarLander-v3:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 6.3e-4
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 0
+  gamma: 0.99
+  target_update_interval: 250
+  train_freq: 4
+  gradient_steps: -1
+  exploration_fraction: 0.12
+  exploration_final_eps: 0.1
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Tuned
+Acrobot-v1:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 6.3e-4
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 0
+  gamma: 0.99
+  target_update_interval: 250
+  train_freq: 4
+  gradient_steps: -1
+  exploration_fraction: 0.12
+  exploration_final_eps: 0.1
+  policy_kwargs: "dict(net_arch=[256, 256])"
+"""
 
 
-@pytest.mark.parametrize("name", sorted(ZOO))
+def zoo_blocks(text):
+    """The env blocks of a zoo hyperparameter file as the zoo's YAML loader reads these
+    lines: `!!float` numbers as floats, other numbers as ints or floats, quoted strings
+    unquoted (a small reader: PyYAML is no dependency of this project)."""
+    blocks, block = {}, None
+    for line in text.splitlines():
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        key, _, value = line.strip().partition(":")
+        value = value.strip()
+        if not line.startswith(" "):
+            block = blocks[key] = {}
+        elif value.startswith("!!float"):
+            block[key] = float(value.split()[1])
+        elif value[:1] in "'\"":
+            block[key] = value[1:-1]
+        else:
+            block[key] = float(value) if any(c in value for c in ".e") else int(value)
+    return blocks
+
+
+ZOO = zoo_blocks(ZOO_DQN_YML)
+ZOO_PRESETS = ["acrobot_zoo", "cartpole_zoo", "lunar_lander_zoo", "mountain_car_zoo"]
+
+
+def test_the_zoo_text_holds_every_zoo_preset_s_env():
+    from keras_dqn.config import PRESETS
+    zoo_presets = sorted(name for name in PRESETS if name.endswith("_zoo"))
+    assert zoo_presets == ZOO_PRESETS  # a new one needs its block above
+    assert sorted(PRESETS[name].env_id for name in zoo_presets) == sorted(ZOO)
+    assert len(ZOO["Acrobot-v1"]) == 13 and ZOO["CartPole-v1"]["n_timesteps"] == 50_000.0
+
+
+@pytest.mark.parametrize("name", ZOO_PRESETS)
 def test_sb3_receives_the_zoo_block(name):
-    assert bench_classic.zoo_block(name) == pytest.approx(ZOO[name])
+    """What bench_classic hands SB3 for the preset is the zoo's block for the preset's env,
+    key by key, and the preset's network is the block's net_arch."""
+    import re
+
+    from keras_dqn.config import PRESETS
+    config = PRESETS[name]
+    zoo = ZOO[config.env_id]
+    block = bench_classic.zoo_block(name)
+    assert sorted(block) == sorted(set(zoo) - {"policy", "policy_kwargs"})
+    assert block == pytest.approx({key: zoo[key] for key in block})
+    assert zoo["policy"] == "MlpPolicy" and config.network == "mlp"
+    net_arch = re.fullmatch(r"dict\(net_arch=\[([\d, ]+)\]\)", zoo["policy_kwargs"])[1]
+    assert config.hidden_units == tuple(int(units) for units in net_arch.split(","))
 
 
 def test_sb3_receives_the_thesis_settings_on_ms_pacman():

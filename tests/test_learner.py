@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from keras_dqn import training
+from keras_dqn import callbacks, training
 from keras_dqn.callbacks import save_checkpoint
 from conftest import make_agent, training_parts
 from keras_dqn.config import preset
@@ -15,21 +15,51 @@ def cartpole(**changes):
                                       train_every=4, seed=0, tensorboard=False, **changes)
 
 
+class Losses(callbacks.Callback):
+    """Every training step's loss, in order: each ended game's, then the game in progress's
+    (the loop gives every loss to the games in progress, a thread's once its burst joins)."""
+
+    def __init__(self):
+        self.losses = []
+
+    def on_episode_end(self, loop, game):
+        self.losses.extend(game.losses)
+
+    def on_end(self, loop):
+        self.losses.extend(loop.games[0].losses)
+        return {}
+
+
 def trained(tmp_path, name, steps=600, **changes):
     config = cartpole(**changes)
     agent, lanes, run = training_parts(config, tmp_path / name)
-    summary = training.train(agent, lanes, config, run, steps=steps)
-    return agent, summary
+    losses = Losses()
+    summary = training.train(agent, lanes, config, run, steps=steps, seed=config.seed,
+                             callbacks=[*callbacks.standard(config), losses])
+    lanes.close()
+    return agent, {**summary, "losses": losses.losses}
 
 
 def test_the_thread_trains_the_same_gradient_steps_and_settles_at_the_end(tmp_path):
-    sequential, _ = trained(tmp_path, "sequential")
-    threaded, summary = trained(tmp_path, "threaded", learner_thread=True)
+    """With every action random (epsilon 1 throughout) what the agent acts on never changes
+    what it does: both runs store the same transitions and draw the same minibatches, so the
+    thread must train the same gradient steps, in the same order, on the same data, with the
+    target synced at the same steps: the same losses and the same weights."""
+    random = dict(epsilon_decay=0.0, epsilon_min=1.0, gradient_steps=2, target_update_every=20)
+    sequential, alone = trained(tmp_path, "sequential", **random)
+    threaded, summary = trained(tmp_path, "threaded", learner_thread=True, **random)
     assert sequential.learner is None and threaded.learner is not None
-    assert threaded.training_count == sequential.training_count == (600 - 100) // 4 + 1
+    assert threaded.training_count == sequential.training_count == ((600 - 100) // 4 + 1) * 2
     assert summary["training_count"] == threaded.training_count
     assert int(threaded.networks.optimizer.iterations) == threaded.training_count  # all ran
     assert threaded.learner.running is None  # joined when the loop ended
+    assert len(summary["losses"]) == len(alone["losses"]) == threaded.training_count
+    assert summary["losses"] == pytest.approx(alone["losses"], rel=1e-5, abs=1e-7)
+    for mine, theirs in zip(threaded.networks.model.get_weights() +
+                            threaded.networks.target_model.get_weights(),
+                            sequential.networks.model.get_weights() +
+                            sequential.networks.target_model.get_weights()):
+        assert mine == pytest.approx(theirs, rel=1e-5, abs=1e-6)
     states = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
     model = threaded.networks.model(states).numpy()
     assert threaded.networks.predict(states) == pytest.approx(model, rel=1e-5, abs=1e-5)

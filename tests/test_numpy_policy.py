@@ -116,11 +116,45 @@ def test_auto_precision_follows_the_cpu_flags(monkeypatch, flags, expected):
     assert network.compute_precision("float32") == "float32"
 
 
+def cpuinfo_flags():
+    """Every processor's feature flags in /proc/cpuinfo, parsed here on their own: one set per
+    processor block (a blank line ends one, its `flags` field the words after the colon);
+    None where Linux has no /proc/cpuinfo."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            text = info.read()
+    except OSError:
+        return None
+    sets = []
+    for block in text.split("\n\n"):
+        fields = dict(line.partition(":")[::2] for line in block.splitlines() if ":" in line)
+        fields = {key.strip(): value for key, value in fields.items()}
+        if "flags" in fields:
+            sets.append(frozenset(fields["flags"].split()))
+    return sets
+
+
 def test_the_cpu_flags_are_read_from_linux():
+    """The exact set this CPU lists, not a baseline any x86 has: a function that returned a
+    fixed set, a few of the flags, another field (x86's `bugs` line) or no set fails; lscpu,
+    where installed, lists the same (the first processor's). An ARM lists `Features`, which
+    cpu_flags does not read: none there, so precision=auto keeps float32."""
+    import shutil
+    import subprocess
+    import sys
+    expected = cpuinfo_flags()
+    if expected is None:
+        assert network.cpu_flags() == set()  # not Linux: none, so float32 is kept
+        return
     flags = network.cpu_flags()
-    if not flags:
-        pytest.skip("no /proc/cpuinfo flags on this machine")
-    assert {"fpu", "sse2"} <= flags or "fp" in flags  # x86's baseline, or an ARM's
+    assert flags == (set(expected[0]) if expected else set())
+    if sys.platform == "linux" and shutil.which("lscpu") and expected:
+        listed = subprocess.run(["lscpu"], capture_output=True, text=True,
+                                env={"LC_ALL": "C", "PATH": "/usr/bin:/bin"}).stdout
+        lines = [line.split(":", 1)[1].split() for line in listed.splitlines()
+                 if line.startswith("Flags:")]
+        if lines:  # (a container's lscpu may print none)
+            assert flags == set(lines[0])
 
 
 def test_a_policy_that_disagrees_with_the_model_is_not_used(monkeypatch):

@@ -61,9 +61,9 @@ def _replay_of(path, save_id):
 def _replay_checksum(arrays):
     """CRC32 over the replay's arrays by name; the `.h5` records it, under its own checksum."""
     crc = 0
-    for name in sorted(arrays):
+    for name in sorted(arrays):  # over the arrays' own memory: a 7 GB replay is not copied
         crc = zlib.crc32(name.encode(), crc)
-        crc = zlib.crc32(np.ascontiguousarray(arrays[name]).tobytes(), crc)
+        crc = zlib.crc32(np.ascontiguousarray(arrays[name]).reshape(-1).view(np.uint8), crc)
     return crc
 
 
@@ -442,6 +442,9 @@ def _restore_replay(path, agent, meta):
         agent.memory.load_state_dict(_read_replay(replay, meta), agent.total_action)
     except ValueError as error:
         return f"{replay.name} not used ({error}): replay memory starts empty"
+    except Exception as error:  # a file without a checksum (before 0.3.1) edited by hand
+        return (f"{replay.name} not used (not a replay this tool wrote: "
+                f"{type(error).__name__}): replay memory starts empty")
     return f"replay memory restored: {len(agent.memory):,} transitions"
 
 

@@ -476,7 +476,7 @@ def guarded(command, interrupted="stopped during start-up ({}); nothing was writ
     """Run `command()`: a user mistake is one line on stderr and exit 2, a TrainingError exit 1,
     an interrupt that reaches here (before the stop flag takes signals over, or its second
     one) a line saying which and exit 130 (143 for SIGTERM)."""
-    stop_on_sigterm()
+    before = stop_on_sigterm()
     try:
         return command()
     except UserError as error:
@@ -494,6 +494,9 @@ def guarded(command, interrupted="stopped during start-up ({}); nothing was writ
     except TrainingError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
+    finally:  # an in-process caller (a notebook, the tests) gets its own handler back
+        if before is not None:
+            signal.signal(signal.SIGTERM, before)
 
 
 def main(argv=None, reports=None, prog="main.py", epilog=None, default_preset="thesis"):

@@ -2,8 +2,6 @@
 fault (exit 1)."""
 import signal
 
-import numpy as np
-
 
 class UserError(Exception):
     """Bad input: a wrong id, path, value or file. The message says what to do."""
@@ -15,6 +13,7 @@ class TrainingError(Exception):
 
 def check_losses(losses, where):
     """TrainingError if a loss of the numpy array `losses` is not finite; `where` says when."""
+    import numpy as np  # here: main imports this module before anything else, numpy included
     bad = losses[~np.isfinite(losses)]
     if bad.size:
         raise TrainingError(f"non-finite loss ({float(bad[0])}) {where}; the last good "
@@ -36,7 +35,9 @@ def _terminated(signum, frame):
 def stop_on_sigterm():
     """From here until the loop's own handler: SIGTERM unwinds the start-up as Ctrl-C does,
     so the folder it made and its lock file go and a line says so (by default it would kill
-    the process where it stands). Only the main thread may set a handler."""
+    the process where it stands). Only the main thread may set a handler. Returns the handler
+    it replaced, or None where it set none."""
     import threading
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminated)
+        return signal.signal(signal.SIGTERM, _terminated)
+    return None

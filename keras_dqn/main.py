@@ -2,6 +2,7 @@
 in an installed copy. `cli.py` is the training command line; this adds `sweep` and the report
 packages it knows."""
 import importlib
+import signal
 import sys
 
 from keras_dqn.errors import Terminated, stop_on_sigterm
@@ -21,7 +22,15 @@ REPORTS = {name: _lazy(package) for name, package in REPORT_PACKAGES.items()}
 
 def main(argv=None, prog="main.py"):
     argv = sys.argv[1:] if argv is None else argv
-    stop_on_sigterm()
+    before = stop_on_sigterm()
+    try:
+        return _dispatch(argv, prog)
+    finally:  # an in-process caller gets its own SIGTERM handler back
+        if before is not None:
+            signal.signal(signal.SIGTERM, before)
+
+
+def _dispatch(argv, prog):
     try:  # Ctrl-C or SIGTERM while the imports run (seconds on a slow machine): one line too
         from keras_dqn import cli
     except Terminated:

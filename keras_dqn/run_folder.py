@@ -50,14 +50,17 @@ class Run:
 
     def open_log(self, step_count):
         """Continue log.csv: rows after the checkpoint's step (an interrupted tail) are dropped,
-        by an atomic rewrite, so a kill at any moment leaves the old log or the new one. A row
-        that is not this tool's is refused before anything changes; so is a disk that cannot
-        take the rewrite."""
+        by an atomic rewrite, so a kill at any moment leaves the old log or the new one; so are
+        rows with a field short or over. A log with other columns, or text where a row's
+        steps or score should be, is refused before anything changes; so is a disk that
+        cannot take the rewrite."""
         path = self.dir / "log.csv"
         rows = plotting.log_rows(path, "mend it or move it away to resume") if path.exists() else []
         torn = path.exists() and _torn_tail(path)
         whole = rows[:-1] if torn else rows  # a row cut off mid-write is not kept
-        complete = [r for r in whole if all(r.get(k) not in (None, "") for k in LOG_FIELDS)]
+        _check_header(path, rows)
+        complete = [r for r in whole if None not in r  # no extra fields, none missing
+                    and all(r.get(k) not in (None, "") for k in LOG_FIELDS)]
         _check_numbers(path, complete)
         kept = [r for r in complete if int(r["steps"]) <= step_count]
         self.scores = [float(r["score"]) for r in kept]
@@ -196,6 +199,14 @@ def _holder(path):
         return f"pid {int(path.read_text())}"
     except (OSError, ValueError):
         return "pid not known yet"
+
+
+def _check_header(path, rows):
+    """A UserError where log.csv's columns are not this tool's: its rows would all be lost."""
+    missing = [name for name in LOG_FIELDS if rows and name not in rows[0]]
+    if missing:
+        raise UserError(f"{path}: no column {', '.join(missing)}; it is not this tool's log: "
+                        f"move it away to resume") from None
 
 
 def _check_numbers(path, rows):

@@ -57,6 +57,8 @@ def test_a_damaged_replay_is_a_line_and_an_empty_memory(saved, tiny_config, dama
     note = checkpoint.restore(saved, fresh, meta)
     assert note.endswith("replay memory starts empty") and len(fresh.memory) == 0
     assert not fresh.memory.valid.any() and fresh.step_count == meta["step_count"]
+    if damage is rezip_with_an_action_out_of_range:  # a valid zip: only the replay's own CRC
+        assert "(checksum mismatch: damaged or edited)" in note, note
 
 
 def test_a_resume_with_a_damaged_replay_goes_on_with_an_empty_memory(tmp_path):
@@ -234,3 +236,42 @@ def test_a_bad_lane_leaves_every_lane_empty(tmp_path):
     with pytest.raises(ValueError, match="actions outside 0..1"):
         fresh.load_state_dict(arrays, actions=2)
     assert len(fresh) == 0 and not fresh.lanes[0].valid.any()
+
+
+def test_a_resume_with_a_log_of_other_columns_changes_nothing(tmp_path):
+    run = tmp_path / "run"
+    assert run_here("--config", "cartpole", "--steps", "300", "--run-dir", run,
+                    "--set", "tensorboard=0").returncode == 0
+    lines = (run / "log.csv").read_text().splitlines(keepends=True)
+    (run / "log.csv").write_text(lines[0].replace("score", "points") + "".join(lines[1:]))
+    before = {path.name: path.read_bytes() for path in run.iterdir() if path.is_file()}
+    out = run_here("--load", run / "checkpoint.h5", "--steps", "50")
+    assert out.returncode == 2 and out.stderr.strip().splitlines() == [
+        f"error: {run / 'log.csv'}: no column score; it is not this tool's log: move it away "
+        f"to resume"], out.stderr
+    assert {path.name: path.read_bytes() for path in run.iterdir() if path.is_file()} == before
+
+
+def drop(name):
+    return lambda arrays: arrays.pop(name)
+
+
+@pytest.mark.parametrize("edit", [drop("frames"), meta_at(2, np.iinfo(np.int64).max)],
+                         ids=["array-missing", "huge-cursor"])
+def test_a_replay_without_a_checksum_edited_by_hand_is_not_used(saved, tiny_config, edit):
+    """A replay of a checkpoint from before the replay's CRC32 (no replay_crc32), edited."""
+    replay = checkpoint.replay_path(saved)
+    with np.load(replay, allow_pickle=False) as handle:
+        arrays = {name: handle[name] for name in handle.files}
+    edit(arrays)
+    np.savez(replay, **arrays)
+    def without_crc(handle):
+        group = handle[checkpoint.GROUP]
+        meta = json.loads(group.attrs["meta"])
+        del meta["replay_crc32"]
+        group.attrs["meta"] = json.dumps(meta)
+    resign(saved, without_crc)
+    meta, _ = checkpoint.inspect(saved)
+    fresh = make_agent(tiny_config)
+    note = checkpoint.restore(saved, fresh, meta)
+    assert note.endswith("replay memory starts empty") and len(fresh.memory) == 0, note

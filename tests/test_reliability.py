@@ -360,3 +360,21 @@ def test_a_lock_file_its_holder_removed_meanwhile_is_not_the_lock(tmp_path, monk
         assert os.stat(tmp_path / WRITER).st_ino == locked[1]
         assert (tmp_path / WRITER).read_text() == f"{os.getpid()}\n"
     assert not (tmp_path / WRITER).exists()
+
+
+def test_an_in_process_call_gives_back_the_callers_sigterm_handler():
+    """main() catches SIGTERM for its start-up only: a notebook or a test calling it keeps
+    its own handler afterwards."""
+    import main
+    from keras_dqn import cli
+
+    def mine(signum, frame):
+        pass
+    before = signal.signal(signal.SIGTERM, mine)
+    try:
+        assert main.main(["--config", "cartpole", "--show"]) == 0
+        assert signal.getsignal(signal.SIGTERM) is mine
+        assert cli.main(["plot"]) == 2  # a refusal gives it back too
+        assert signal.getsignal(signal.SIGTERM) is mine
+    finally:
+        signal.signal(signal.SIGTERM, before)

@@ -135,18 +135,22 @@ def median_seconds(fn, calls, repeats=5):
 def warmed(name):
     """The variant's network, a batch of random frames, and 5 train steps taken (traced)."""
     import numpy as np
-    __import__("cli").quiet_tensorflow()
+
+    from keras_dqn.batch import Batch
+    from keras_dqn.cli import quiet_tensorflow
+    quiet_tensorflow()
     network_name, precision, fused, double, _ = VARIANTS[name]
     net = build(network_name, precision, fused, double)
     rng = np.random.default_rng(0)
     size = net.config.batch_size
     states = rng.integers(0, 256, (2, size, *net.input_dimension))
     states = states.astype(net.input_dtype.as_numpy_dtype)
-    batch = (states[0], rng.integers(0, net.total_action, size),
-             rng.normal(size=size).astype(np.float32), states[1], np.zeros(size, np.float32))
+    batch = Batch.of((states[0], rng.integers(0, net.total_action, size),
+                      rng.normal(size=size).astype(np.float32), states[1],
+                      np.zeros(size, np.float32)), net.config.discount_factor)
     if net.config.augment == "shift":  # the discounts and the moves of s and s'
-        batch = (*batch, np.full(size, 0.99 ** 10, np.float32),
-                 rng.integers(-4, 5, (size, 4)).astype(np.int32))
+        batch = batch._replace(discounts=np.full(size, 0.99 ** 10, np.float32),
+                               shifts=rng.integers(-4, 5, (size, 4)).astype(np.int32))
     for _ in range(5):
         net.train(batch)
     return net, batch
@@ -155,9 +159,9 @@ def warmed(name):
 def with_new_moves(batch, rng=__import__("numpy").random.default_rng(1)):
     """The batch with the shift's moves drawn afresh, as every training step draws them (a
     step whose cost depended on the draw would show here)."""
-    if len(batch) < 7:
+    if not batch.shifts.any():  # augment=none: no moves to draw
         return batch
-    return (*batch[:6], rng.integers(-4, 5, batch[6].shape).astype(batch[6].dtype))
+    return batch._replace(shifts=rng.integers(-4, 5, batch.shifts.shape).astype(batch.shifts.dtype))
 
 
 def child(name):

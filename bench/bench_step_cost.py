@@ -70,7 +70,8 @@ def act_seconds(subject, times=1000):
 
 def timed(early, late, rounds, late_first):
     """{path: {"learn": s, "act": s}} medians, both acting greedily (epsilon 0)."""
-    __import__("cli").quiet_tensorflow()
+    from keras_dqn.cli import quiet_tensorflow
+    quiet_tensorflow()
     first, second = (late, early) if late_first else (early, late)
     subjects = {first: loaded(first)}
     subjects[second] = loaded(second)

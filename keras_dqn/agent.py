@@ -7,6 +7,7 @@ Epsilon is a pure function of the step counter, so a resumed run continues the s
 import numpy as np
 
 from keras_dqn.augmentation import draw_shifts
+from keras_dqn.batch import Batch
 from keras_dqn.config import Config
 from keras_dqn.errors import TrainingError
 from keras_dqn.learner import LearnerThread
@@ -140,25 +141,20 @@ class Agent:
         return self.config.target_network and self.config.target_update_unit == unit
 
     def sample_exp_batch(self, times=1):
-        """`times` minibatches of batch_size transitions, drawn together (one vectorised draw);
-        with augment=shift, their discounts and the moves of s and s' (augmentation.py) too;
-        with replay=prioritized, their importance-sampling weights (the draw's ticket, to
-        update their priorities, goes to `tickets`)."""
-        config = self.config
+        """A Batch (batch.py) of `times` minibatches of batch_size transitions, drawn together
+        (one vectorised draw): with n-step returns their discounts, with augment=shift the
+        moves of s and s' (augmentation.py), with replay=prioritized their importance-sampling
+        weights (the draw's ticket, to update their priorities, goes to `tickets`)."""
+        config, count, weights = self.config, times * self.config.batch_size, None
         if self.prioritized:
-            batch, weights, ticket = self.memory.sample_prioritized(
-                times * config.batch_size, self.priority_beta(), minibatches=times)
+            parts, weights, ticket = self.memory.sample_prioritized(
+                count, self.priority_beta(), minibatches=times)
             self.tickets.append(ticket)
         else:
-            batch = self.memory.sample(times * config.batch_size)
-            if config.augment != "shift":
-                return batch
-        count = len(batch[1])
-        discounts = batch[5] if len(batch) > 5 else np.full(count, config.discount_factor,
-                                                             np.float32)
+            parts = self.memory.sample(count)
         shifts = (draw_shifts(self.rng, count, config.augment_pad) if config.augment == "shift"
-                  else np.zeros((count, 4), np.int32))
-        return (*batch[:5], discounts, shifts, *((weights,) if self.prioritized else ()))
+                  else None)
+        return Batch.of(parts, config.discount_factor, shifts, weights)
 
     def priority_beta(self):
         """replay=prioritized's importance-sampling exponent: priority_beta rising linearly

@@ -11,6 +11,8 @@ import tensorflow as tf
 from keras import layers
 
 from keras_dqn import augmentation
+from keras_dqn import dqn
+from keras_dqn.batch import FIELD_DTYPES, Batch
 from keras_dqn.config import Config
 from keras_dqn.errors import UserError
 from keras_dqn.numpy_policy import NumpyPolicy, single_threaded_blas
@@ -197,14 +199,8 @@ class DeepQNetwork:
 
     def _compile_functions(self):
         state = (None, None, *self.input_dimension)  # (bursts, batch, state...)
-        burst = [tf.TensorSpec(state, self.input_dtype), tf.TensorSpec((None, None), tf.int32),
-                 tf.TensorSpec((None, None), tf.float32), tf.TensorSpec(state, self.input_dtype),
-                 tf.TensorSpec((None, None), tf.float32), tf.TensorSpec((None, None), tf.float32),
-                 tf.TensorSpec((None, None, 4), tf.int32), tf.TensorSpec((None, None), tf.float32),
-                 tf.TensorSpec((), tf.int64), tf.TensorSpec((), tf.int64)]
-        self._burst = tf.function(self._train_burst, input_signature=burst,
+        self._burst = tf.function(self._train_burst, input_signature=self._burst_signature(),
                                   jit_compile=self.config.jit_compile)
-        self._burst_dtypes = [spec.dtype.as_numpy_dtype for spec in burst]
         self._burst_traced = None
         self._forward = tf.function(lambda s: self.model(s, training=False),
                                     input_signature=[tf.TensorSpec(state[1:], self.input_dtype)])
@@ -224,6 +220,15 @@ class DeepQNetwork:
         shift = lambda s, s2, moves: (augmentation.shift(s, moves[:, :2]),
                                       augmentation.shift(s2, moves[:, 2:]))
         self._shift = tf.function(shift, jit_compile=True) if fuse else shift
+
+    def _burst_signature(self):
+        """A Batch of K minibatches (every field (K, B, ...)), then sync_every and done."""
+        shapes = {"states": (None, None, *self.input_dimension), "shifts": (None, None, 4)}
+        shapes["next_states"] = shapes["states"]
+        dtypes = {**FIELD_DTYPES, "states": self.input_dtype, "next_states": self.input_dtype}
+        fields = [tf.TensorSpec(shapes.get(name, (None, None)), dtypes[name])
+                  for name in Batch._fields]
+        return fields + [tf.TensorSpec((), tf.int64), tf.TensorSpec((), tf.int64)]
 
     def _learner_parts(self):
         """(prefix, online body, target body) of the learner's passes: the prefix, the same
@@ -252,21 +257,14 @@ class DeepQNetwork:
         online = self._online(next_states, training=False) if (
             self.config.double_dqn or not separate) else None
         next_q = self._target(next_states, training=False) if separate else online
-        if self.config.operator == "mellowmax":
-            omega = self.config.mellowmax_omega
-            count = tf.math.log(tf.cast(tf.shape(next_q)[1], next_q.dtype))
-            return (tf.reduce_logsumexp(omega * next_q, axis=1) - count) / omega
-        if self.config.double_dqn:
-            best = tf.argmax(online, axis=1, output_type=tf.int32)
-            return tf.gather(next_q, best, batch_dims=1)
-        return tf.reduce_max(next_q, axis=1)
+        return dqn.next_value(next_q, online if self.config.double_dqn else None,
+                              self.config.operator, self.config.mellowmax_omega)
 
     def targets(self, rewards, next_states, terminals, discounts=None):
         """y = r + discount * next value * (1 - terminal). The discount is gamma, or gamma^k
         for an n-step return that ended after k steps."""
         discounts = self.config.discount_factor if discounts is None else discounts
-        next_value = tf.cast(self.next_values(next_states), tf.float32)
-        return rewards + discounts * (1.0 - terminals) * next_value
+        return dqn.td_target(rewards, discounts, terminals, self.next_values(next_states))
 
     def _gradient_steps(self, states, actions, rewards, next_states, terminals, discounts,
                         shifts, weights):
@@ -281,12 +279,9 @@ class DeepQNetwork:
         states = self._prefix(states)
         for _ in tf.range(self.config.epochs):
             with tf.GradientTape() as tape:
-                q = tf.cast(tf.gather(self._online(states, training=True), actions, batch_dims=1),
-                            tf.float32)
-                if self.config.replay == "prioritized":  # the mean of the weighted losses
-                    loss = self.loss_fn(y[:, None], q[:, None], sample_weight=weights)
-                else:
-                    loss = self.loss_fn(y, q)
+                q = dqn.chosen_q(self._online(states, training=True), actions)
+                loss = dqn.td_loss(self.loss_fn, y, q,
+                                   weights if self.config.replay == "prioritized" else None)
                 regular = self.model.losses
                 total = loss + tf.add_n(regular) if regular else loss
             self._apply(tape.gradient(total, self.model.trainable_variables))
@@ -315,11 +310,10 @@ class DeepQNetwork:
             target.assign(online)
 
     def train(self, batch, minibatches=1, done=0):
-        """Gradient steps in one compiled call: `batch` is (states, actions, rewards,
-        next_states, terminals[, discounts[, shifts[, weights]]]) holding `minibatches`
-        minibatches one after the other (shifts: augment=shift's moves of s and s',
-        augmentation.py; weights: replay=prioritized's importance-sampling weights), trained
-        in turn (each `epochs` times). When target_update_unit counts training steps, the
+        """Gradient steps in one compiled call: `batch` is a Batch (batch.py), or the thesis's
+        (states, actions, rewards, next_states, terminals) with any of its further fields in
+        their order, holding `minibatches` minibatches one after the other, trained in turn
+        (each `epochs` times). When target_update_unit counts training steps, the
         target syncs inside the graph every target_update_every of them, counted from `done`
         already taken. Returns the losses, one per minibatch."""
         losses, _ = self.train_burst(batch, minibatches, done)
@@ -329,21 +323,14 @@ class DeepQNetwork:
     def train_burst(self, batch, minibatches=1, done=0):
         """`train` without telling the actor (the learner thread tells it when it joins);
         returns the losses and the TD errors, one row of them per minibatch."""
-        states, actions, rewards, next_states, terminals = (
-            np.asarray(part).reshape(minibatches, -1, *np.shape(part)[1:]) for part in batch[:5])
-        discounts = (np.asarray(batch[5]).reshape(minibatches, -1) if len(batch) > 5
-                     else np.full(actions.shape, self.config.discount_factor, np.float32))
-        shifts = (np.asarray(batch[6], np.int32).reshape(minibatches, -1, 4) if len(batch) > 6
-                  else np.zeros((*actions.shape, 4), np.int32))
-        weights = (np.asarray(batch[7], np.float32).reshape(minibatches, -1) if len(batch) > 7
-                   else np.ones(actions.shape, np.float32))
-        inputs = (states, actions, rewards, next_states, terminals, discounts, shifts, weights,
-                  self._sync_every(), done)
+        if not isinstance(batch, Batch):
+            batch = Batch.of(batch, self.config.discount_factor)
+        parts = [*batch.bursts(minibatches, self.input_dtype.as_numpy_dtype),
+                 np.int64(self._sync_every()), np.int64(done)]
         if self._burst_traced is None:
             self.trace()
         # The traced function called with tensors: tf.function's own binding and casting of
         # ten NumPy arguments cost as much as an MLP's step (bench_learner.py, "cartpole MLP")
-        parts = [np.asarray(part, dtype) for part, dtype in zip(inputs, self._burst_dtypes)]
         if self.call_traced:
             losses, errors = self._burst_traced(*map(tf.constant, parts))
         else:

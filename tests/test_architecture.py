@@ -91,6 +91,7 @@ def test_no_bare_import_of_a_module_that_moved_into_the_package(path):
     one = r"[\w.]+(?:\s+as\s+\w+)?"
     found = re.findall(rf"(?:^|[;\n\"']\s*)(?:import|from)\s+({one}(?:\s*,\s*{one})*)", text)
     names = {name.split()[0] for group in found for name in re.split(r"\s*,\s*", group)}
+    names |= set(re.findall(r"__import__\(\s*[\"']([\w.]+)[\"']", text))
     stale = sorted(n for n in names if n.split(".")[0] in OLD_TOP_LEVEL and n not in FACADES)
     assert not stale, f"{path} imports {stale} by their old top-level names: from {PACKAGE} ..."
 

@@ -105,9 +105,9 @@ def test_the_agent_draws_the_moves_with_the_batch_from_its_generator():
             agent.store_transition(frames[i], i % 3, 1.0, frames[i + 1], False)
         return agent
     first, second = filled().sample_exp_batch(3), filled().sample_exp_batch(3)
-    assert len(first) == 7 and first[6].shape == (12, 4)
-    assert first[6].min() >= -2 and first[6].max() <= 2 and np.abs(first[6]).sum() > 0
-    np.testing.assert_array_equal(first[6], second[6])
+    assert first.shifts.shape == (12, 4) and first.discounts == pytest.approx([0.99] * 12)
+    assert first.shifts.min() >= -2 and first.shifts.max() <= 2 and np.abs(first.shifts).sum() > 0
+    np.testing.assert_array_equal(first.shifts, second.shifts)
     np.testing.assert_allclose(first[5], np.full(12, 0.99, np.float32))  # n_step 1: gamma
 
 

@@ -103,23 +103,24 @@ def build(network_name, precision, fused, double):
     from keras_dqn import car_racing
     from keras_dqn.car_racing.settings import PRESET as CAR
     from keras_dqn.config import preset
-    from keras_dqn.network import DeepQNetwork
-    DeepQNetwork.fuse_update = fused
-    DeepQNetwork.xla_prefix = not os.environ.get("BENCH_NO_XLA_PREFIX")
-    DeepQNetwork.call_traced = not os.environ.get("BENCH_POLY_CALL")
+    from keras_dqn.network import DeepQNetwork, StepOptions
+    options = StepOptions(fuse_update=fused, xla_prefix=not os.environ.get("BENCH_NO_XLA_PREFIX"),
+                          call_traced=not os.environ.get("BENCH_POLY_CALL"))
     if network_name == "mlp":
         config = preset("cartpole").replace(precision=precision, seed=0)
-        return DeepQNetwork(2, config=config, input_dimension=(4,), input_dtype="float32")
+        return DeepQNetwork(2, config=config, input_dimension=(4,), input_dtype="float32",
+                            options=options)
     if network_name == "car":
         config = CAR.replace(precision=precision, seed=0)
-        return DeepQNetwork(5, config=config, builders={"car_cnn": car_racing.car_cnn})
+        return DeepQNetwork(5, config=config, builders={"car_cnn": car_racing.car_cnn},
+                            options=options)
     if network_name.startswith("a100k"):
         augment = "shift" if network_name.endswith("shift") else "none"
         config = preset("atari100k").replace(precision=precision, augment=augment, seed=0)
-        return DeepQNetwork(9, config=config)
+        return DeepQNetwork(9, config=config, options=options)
     config = preset("thesis").replace(precision=precision, double_dqn=double, seed=0)
     builders = {"thesis_cnn": space_to_depth_cnn} if network_name == "s2d" else None
-    return DeepQNetwork(9, config=config, builders=builders)
+    return DeepQNetwork(9, config=config, builders=builders, options=options)
 
 
 def median_seconds(fn, calls, repeats=5):

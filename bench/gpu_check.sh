@@ -28,7 +28,7 @@ nvidia-smi --query-gpu=name,memory.total,compute_cap --format=csv || true
 timeout 120 "$PY" -c "
 import sys; sys.path.insert(0, '.')
 import tensorflow as tf
-from keras_dqn.network import compute_precision
+from keras_dqn.precision import compute_precision
 print('TensorFlow', tf.__version__, tf.config.list_physical_devices('GPU'))
 print('precision=auto ->', compute_precision('auto'))"
 timeout 300 "$PY" bench/bench_learner.py --rounds 1

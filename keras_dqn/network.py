@@ -5,6 +5,8 @@
 `predict` loop and `model.fit`. `predict` is a compiled forward pass, never `model.predict`.
 Frames enter the model as uint8; the scaling to [0, 1] is a layer of the saved model.
 """
+from typing import NamedTuple
+
 import keras
 import numpy as np
 import tensorflow as tf
@@ -16,103 +18,8 @@ from keras_dqn.batch import FIELD_DTYPES, Batch
 from keras_dqn.config import Config
 from keras_dqn.errors import UserError
 from keras_dqn.numpy_policy import NumpyPolicy, single_threaded_blas
-
-
-def thesis_cnn(inputs, config):
-    """Figure 5.3-5.5: Conv 32 8x8/4, Conv 64 4x4/2, Conv 64 3x3/1, Dense 512 (ReLU)."""
-    x = inputs
-    if len(inputs.shape) == 4:  # the thesis's (frames, rows, cols): channels-last is faster on CPU
-        x = layers.Permute((2, 3, 1), name="channels_last")(x)
-    else:
-        x = layers.Reshape((*inputs.shape[1:], 1), name="one_channel")(x)
-    x = layers.Rescaling(1.0 / 255.0, name="scale")(x)
-    init = keras.initializers.VarianceScaling(scale=2.0)
-    for filters, kernel, stride in ((32, 8, 4), (64, 4, 2), (64, 3, 1)):
-        x = layers.Conv2D(filters, kernel, strides=stride, activation="relu",
-                          padding=config.conv_padding, kernel_initializer=init)(x)
-    x = layers.Flatten()(x)
-    for units in config.hidden_units:
-        x = layers.Dense(units, activation="relu", kernel_initializer=init)(x)
-    return x
-
-
-def dense_initializers(config, fan_in):
-    """initializer=torch draws kernel and bias from U(+-1/sqrt(fan_in)), PyTorch's nn.Linear
-    default (what SB3's networks start from); glorot is Keras's default with zero biases."""
-    if config.initializer != "torch":
-        return {}
-    bound = 1.0 / np.sqrt(fan_in)
-    return {"kernel_initializer": keras.initializers.VarianceScaling(1 / 3, "fan_in", "uniform"),
-            "bias_initializer": keras.initializers.RandomUniform(-bound, bound)}
-
-
-def mlp(inputs, config):
-    x = layers.Flatten()(inputs) if len(inputs.shape) > 2 else inputs
-    for i, units in enumerate(config.hidden_units):
-        x = layers.Dense(units, activation="relu", name=f"hidden_{i}",
-                         **dense_initializers(config, x.shape[-1]))(x)
-    return x
-
-
-# builders `(inputs, config) -> last hidden tensor` by the setting `network`; a report hands
-# its own to DeepQNetwork (`builders`)
-BUILDERS = {"thesis_cnn": thesis_cnn, "mlp": mlp}
-
-
-def compute_precision(setting):
-    """precision=auto: mixed_bfloat16 where the hardware multiplies in bfloat16 (a GPU of
-    compute capability 8.0 or later; a CPU with AMX or AVX512-BF16), float32 elsewhere."""
-    if setting != "auto":
-        return setting
-    return "mixed_bfloat16" if has_bfloat16() else "float32"
-
-
-def has_bfloat16():
-    gpus = tf.config.list_physical_devices("GPU")
-    if gpus:
-        details = tf.config.experimental.get_device_details(gpus[0])
-        return tuple(details.get("compute_capability", (0, 0))) >= (8, 0)
-    return bool(cpu_flags() & {"amx_bf16", "avx512_bf16"})
-
-
-def cpu_flags():
-    """The CPU's feature flags as Linux lists them; none elsewhere (float32 is then kept)."""
-    try:
-        with open("/proc/cpuinfo") as info:
-            lines = [line for line in info if line.startswith("flags")]
-    except OSError:
-        return set()
-    return set(lines[0].split(":", 1)[1].split()) if lines else set()
-
-
-def input_normalization(inputs, bounds):
-    """A Normalization layer mapping the observation box [low, high] to [-1, 1], so the saved
-    model takes raw observations (fixed mean and variance: no weights, no adapt())."""
-    low, high = (np.asarray(b, dtype=np.float64).reshape(inputs.shape[1:]) for b in bounds)
-    return layers.Normalization(mean=(low + high) / 2, variance=((high - low) / 2) ** 2,
-                                name="normalize")(inputs)
-
-
-def regularizer(config):
-    return keras.regularizers.L2(config.l2_regularization) if config.l2_regularization else None
-
-
-def q_head(x, total_action, config):
-    """Q-values from the last hidden layer: plain, or dueling (Wang et al. 2016) built from
-    standard layers only, so the saved model loads without this project's code. Every layer
-    of the head is float32 under mixed_bfloat16 too: bfloat16's step near 5 is 1/32, which
-    merged 9 Q-values 0.005 apart into 3 (issue 38, case 13)."""
-    dense = dict(dtype="float32", kernel_regularizer=regularizer(config),
-                 **dense_initializers(config, x.shape[-1]))
-    if not config.dueling:
-        return layers.Dense(total_action, name="q_values", **dense)(x)
-    value = layers.Dense(1, name="value", **dense)(x)
-    advantage = layers.Dense(total_action, name="advantage", **dense)(x)
-    column = layers.Reshape((total_action, 1), dtype="float32")(advantage)
-    mean_advantage = layers.GlobalAveragePooling1D(name="mean_advantage", dtype="float32")(column)
-    centred = layers.Subtract(name="centred_advantage", dtype="float32")(
-        [advantage, mean_advantage])
-    return layers.Add(name="q_values", dtype="float32")([value, centred])
+from keras_dqn.precision import compute_precision
+from keras_dqn.q_network import build_q_network
 
 
 # layers that only move or scale the frames: the ones the learner may run in XLA
@@ -135,23 +42,28 @@ def split_at_first_conv(model):
         return None
 
 
-class DeepQNetwork:
-    fuse_update = True  # the optimizer's update as one XLA kernel (bench_learner turns it off)
-    xla_prefix = True  # the layers before the first conv as one XLA kernel (bench_learner: off)
-    call_traced = True  # train bursts call the traced function with tensors (bench_learner: off)
+class StepOptions(NamedTuple):
+    """How the compiled step runs, never what it computes: each is on by default and
+    bench/bench_learner.py measures it off."""
+    fuse_update: bool = True  # the optimizer's update as one XLA kernel
+    xla_prefix: bool = True  # the layers before the first conv as one XLA kernel
+    call_traced: bool = True  # train bursts call the traced function with tensors
 
+
+class DeepQNetwork:
     def __init__(self, total_action, learning_rate=None, input_dimension=None, batch_size=None,
                  discount_factor=None, load_path=None, config=None, input_dtype="uint8",
-                 observation_bounds=None, builders=None):
+                 observation_bounds=None, builders=None, options=StepOptions()):
         """The thesis's arguments, each defaulting to `config`'s value; `builders` adds a
-        report's network builders to the core's."""
+        report's network builders to the core's (q_network.py)."""
         self.config = config = (config or Config()).given(
             learning_rate=learning_rate, batch_size=batch_size, discount_factor=discount_factor)
         self.total_action = int(total_action)
         self.input_dimension = tuple(input_dimension or config.input_dims)
         self.input_dtype = tf.as_dtype(input_dtype)
         self.observation_bounds = observation_bounds
-        self.builders = {**BUILDERS, **(builders or {})}
+        self.builders = builders
+        self.options = options
         if config.augment != "none" and (self.input_dtype != tf.uint8
                                          or len(self.input_dimension) < 2):
             raise UserError(f"augment={config.augment} moves image frames; this env's states "
@@ -177,13 +89,8 @@ class DeepQNetwork:
             self._layers_to_reset(config.reset_layers)  # a bad count fails now, not at a reset
 
     def build_network(self):
-        inputs = keras.Input(self.input_dimension, dtype=self.input_dtype.name, name="state")
-        x = inputs
-        if self.config.normalize_inputs:
-            x = input_normalization(inputs, self.observation_bounds)
-        hidden = self.builders[self.config.network](x, self.config)
-        outputs = q_head(hidden, self.total_action, self.config)
-        return keras.Model(inputs, outputs, name="deep_q_network")
+        return build_q_network(self.input_dimension, self.input_dtype.name, self.total_action,
+                               self.config, self.builders, self.observation_bounds)
 
     def _make_optimizer(self):
         schedule = self.config.learning_rate
@@ -214,7 +121,7 @@ class DeepQNetwork:
         # bench_learner.py). The convolutions stay outside XLA, whose CPU convolutions are
         # slow; with jit_compile the whole burst is XLA anyway.
         apply = lambda grads: self.optimizer.apply(grads, self.model.trainable_variables)
-        fuse = self.fuse_update and not self.config.jit_compile
+        fuse = self.options.fuse_update and not self.config.jit_compile
         self._apply = tf.function(apply, jit_compile=True) if fuse else apply
         # XLA makes the shift's gathers one kernel too (bench_learner.py --only atari100k)
         shift = lambda s, s2, moves: (augmentation.shift(s, moves[:, :2]),
@@ -234,7 +141,8 @@ class DeepQNetwork:
         """(prefix, online body, target body) of the learner's passes: the prefix, the same
         weightless layers in both nets, runs once per batch of states."""
         whole_in_xla = self.config.jit_compile
-        online = split_at_first_conv(self.model) if self.xla_prefix and not whole_in_xla else None
+        split = self.options.xla_prefix and not whole_in_xla
+        online = split_at_first_conv(self.model) if split else None
         if online is None:
             return (lambda s: s), self.model, self.target_model
         prefix, body = online
@@ -331,7 +239,7 @@ class DeepQNetwork:
             self.trace()
         # The traced function called with tensors: tf.function's own binding and casting of
         # ten NumPy arguments cost as much as an MLP's step (bench_learner.py, "cartpole MLP")
-        if self.call_traced:
+        if self.options.call_traced:
             losses, errors = self._burst_traced(*map(tf.constant, parts))
         else:
             losses, errors = self._burst(*parts)

@@ -129,12 +129,12 @@ def test_no_core_function_is_longer_than_a_screen(name):
 def test_every_network_a_report_allows_has_a_builder():
     from dataclasses import fields
 
-    from keras_dqn import network
+    from keras_dqn import q_network
     from keras_dqn.car_racing import REPORT
     from keras_dqn.report import CORE as CORE_REPORT
     for report in (CORE_REPORT, REPORT):
         choices = next(f for f in fields(report.config_class) if f.name == "network")
-        assert set(choices.metadata["choices"]) <= set(network.BUILDERS) | set(report.networks)
+        assert set(choices.metadata["choices"]) <= set(q_network.BUILDERS) | set(report.networks)
 
 
 def test_report_packages_are_found_by_name_only_when_named():
@@ -147,3 +147,15 @@ def test_report_packages_are_found_by_name_only_when_named():
     result = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True,
                             text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]
+
+
+def test_building_the_q_network_needs_only_keras():
+    """q_network.py, the model a checkpoint holds, imports Keras and NumPy and nothing of the
+    learner (TensorFlow's compiled steps, the replay, the config): a reader or another project
+    can build the thesis's network from it alone."""
+    tree = ast.parse(module_path(f"{PACKAGE}.q_network").read_text())
+    top = {alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import)
+           for alias in node.names}
+    top |= {node.module.split(".")[0] for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom)}
+    assert top == {"keras", "numpy"}

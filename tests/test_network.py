@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from keras_dqn.config import preset
-from keras_dqn.network import DeepQNetwork
+from keras_dqn.network import DeepQNetwork, StepOptions
 
 # Columns of the thesis's table 2.3 (actions Up, Down, Left, Right).
 Q_1000 = [-0.1, 0.75, -0.34, 0.6]
@@ -187,7 +187,7 @@ def test_the_nature_preset_steps_as_deepminds_rmsprop_and_the_thesis_as_keras_de
     assert (thesis.rho, thesis.centered, thesis.epsilon) == (0.9, False, 1e-7)  # Keras's
 
 
-def test_the_fused_optimizer_update_equals_keras_own(monkeypatch):
+def test_the_fused_optimizer_update_equals_keras_own():
     rng = np.random.default_rng(0)
     sample = (rng.normal(size=(16, 4)).astype(np.float32), rng.integers(0, 2, 16),
               rng.normal(size=16).astype(np.float32), rng.normal(size=(16, 4)).astype(np.float32),
@@ -195,10 +195,10 @@ def test_the_fused_optimizer_update_equals_keras_own(monkeypatch):
     weights = []
     for fused, optimizer in ((True, "rmsprop"), (False, "rmsprop"), (True, "adam"),
                              (False, "adam")):
-        monkeypatch.setattr(DeepQNetwork, "fuse_update", fused)
         keras.utils.set_random_seed(0)
         config = preset("cartpole").replace(optimizer=optimizer, learning_rate=0.01)
-        net = DeepQNetwork(2, input_dimension=(4,), config=config, input_dtype="float32")
+        net = DeepQNetwork(2, input_dimension=(4,), config=config, input_dtype="float32",
+                           options=StepOptions(fuse_update=fused))
         start = net.model.get_weights()
         for _ in range(3):
             net.train(sample)
@@ -210,7 +210,7 @@ def test_the_fused_optimizer_update_equals_keras_own(monkeypatch):
 
 
 @pytest.mark.parametrize("report", ["thesis", "car_racing_fast"])
-def test_the_layers_before_the_first_conv_in_xla_train_as_keras_runs_them(report, monkeypatch):
+def test_the_layers_before_the_first_conv_in_xla_train_as_keras_runs_them(report):
     """The learner's split model (the transpose and scaling as one XLA kernel, the rest as it
     is) takes the same steps as the whole Keras model, Double DQN's next-state passes too."""
     from keras_dqn.network import split_at_first_conv
@@ -227,10 +227,9 @@ def test_the_layers_before_the_first_conv_in_xla_train_as_keras_runs_them(report
               rng.integers(0, 256, (8, *shape), dtype=np.uint8), np.zeros(8, np.float32))
     weights, losses = [], []
     for split in (True, False):
-        monkeypatch.setattr(DeepQNetwork, "xla_prefix", split)
         keras.utils.set_random_seed(0)
         net = DeepQNetwork(5, input_dimension=shape, config=config.replace(seed=0),
-                           builders=builders)
+                           builders=builders, options=StepOptions(xla_prefix=split))
         assert (net._online is not net.model) == split  # the learner's path is the split one
         _, body = split_at_first_conv(net.model)
         assert len(body.trainable_variables) == len(net.model.trainable_variables)

@@ -5,7 +5,7 @@ import keras
 import numpy as np
 import pytest
 
-from keras_dqn import network
+from keras_dqn import precision
 from keras_dqn import numpy_policy
 from keras_dqn.car_racing import car_cnn
 from keras_dqn.car_racing.settings import PRESET as CAR
@@ -110,10 +110,10 @@ def test_a_layer_without_a_numpy_step_acts_through_tensorflow():
                                              ({"avx512_bf16"}, "mixed_bfloat16"),
                                              ({"amx_bf16", "avx2"}, "mixed_bfloat16")])
 def test_auto_precision_follows_the_cpu_flags(monkeypatch, flags, expected):
-    monkeypatch.setattr(network, "cpu_flags", lambda: flags)
-    monkeypatch.setattr(network.tf.config, "list_physical_devices", lambda kind=None: [])
-    assert network.compute_precision("auto") == expected
-    assert network.compute_precision("float32") == "float32"
+    monkeypatch.setattr(precision, "cpu_flags", lambda: flags)
+    monkeypatch.setattr(precision.tf.config, "list_physical_devices", lambda kind=None: [])
+    assert precision.compute_precision("auto") == expected
+    assert precision.compute_precision("float32") == "float32"
 
 
 def cpuinfo_flags():
@@ -144,9 +144,9 @@ def test_the_cpu_flags_are_read_from_linux():
     import sys
     expected = cpuinfo_flags()
     if expected is None:
-        assert network.cpu_flags() == set()  # not Linux: none, so float32 is kept
+        assert precision.cpu_flags() == set()  # not Linux: none, so float32 is kept
         return
-    flags = network.cpu_flags()
+    flags = precision.cpu_flags()
     assert flags == (set(expected[0]) if expected else set())
     if sys.platform == "linux" and shutil.which("lscpu") and expected:
         listed = subprocess.run(["lscpu"], capture_output=True, text=True,

@@ -7,7 +7,7 @@ are the report's: 23x23x8 -> 12x12x8 -> 10x10x16 -> 5x5x16 -> 400.
 """
 from keras import layers
 
-from keras_dqn.network import regularizer
+from keras_dqn.q_network import regularizer
 
 
 def car_cnn(inputs, config):

@@ -1,0 +1,28 @@
+"""precision=auto: the float format the learner computes in, from what the hardware offers."""
+import tensorflow as tf
+
+
+def compute_precision(setting):
+    """precision=auto: mixed_bfloat16 where the hardware multiplies in bfloat16 (a GPU of
+    compute capability 8.0 or later; a CPU with AMX or AVX512-BF16), float32 elsewhere."""
+    if setting != "auto":
+        return setting
+    return "mixed_bfloat16" if has_bfloat16() else "float32"
+
+
+def has_bfloat16():
+    gpus = tf.config.list_physical_devices("GPU")
+    if gpus:
+        details = tf.config.experimental.get_device_details(gpus[0])
+        return tuple(details.get("compute_capability", (0, 0))) >= (8, 0)
+    return bool(cpu_flags() & {"amx_bf16", "avx512_bf16"})
+
+
+def cpu_flags():
+    """The CPU's feature flags as Linux lists them; none elsewhere (float32 is then kept)."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            lines = [line for line in info if line.startswith("flags")]
+    except OSError:
+        return set()
+    return set(lines[0].split(":", 1)[1].split()) if lines else set()

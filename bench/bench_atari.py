@@ -39,7 +39,7 @@ OURS_SETTINGS = [f"epsilon={HELD_EPSILON}", f"epsilon_min={HELD_EPSILON}", "eval
 def sb3_settings(train_every=None):
     """SB3 DQN's keyword arguments, from the thesis preset (learning every `train_every` env
     steps if given): what SB3 receives."""
-    from keras_dqn.config import preset
+    from keras_dqn.presets import preset
     c = preset("thesis").given(train_every=train_every)
     return {
         "learning_rate": c.learning_rate, "buffer_size": c.memory_size,
@@ -96,7 +96,7 @@ import json, sys, time
 sys.path.insert(0, sys.argv[1])
 import numpy as np
 from keras_dqn import cli
-from keras_dqn.config import preset
+from keras_dqn.presets import preset
 from keras_dqn.report import CORE
 from keras_dqn.preprocessing import FramePipeline
 config = preset("thesis").replace(seed=0)

@@ -52,7 +52,7 @@ print(json.dumps({"loop": loop, "mean": float(mean), "std": float(std),
 
 def zoo_block(preset_name):
     """The zoo's hyperparameters, read back from our preset (one source of truth)."""
-    from keras_dqn.config import PRESETS
+    from keras_dqn.presets import PRESETS
     c = PRESETS[preset_name]
     fraction = (c.epsilon - c.epsilon_min) / (c.epsilon_decay * c.max_steps)
     return {"n_timesteps": c.max_steps, "learning_rate": c.learning_rate,
@@ -65,7 +65,7 @@ def zoo_block(preset_name):
 
 def ours(preset_name, seed, episodes):
     """`python main.py --config PRESET` as a user runs it: training, then the test."""
-    from keras_dqn.config import PRESETS
+    from keras_dqn.presets import PRESETS
     with tempfile.TemporaryDirectory() as folder:
         summary, whole = timed_process(
             [sys.executable, str(ROOT / "main.py"), "--config", preset_name, "--seed", str(seed),

@@ -102,7 +102,7 @@ def forward_flops(model):
 def build(network_name, precision, fused, double):
     from keras_dqn import car_racing
     from keras_dqn.car_racing.settings import PRESET as CAR
-    from keras_dqn.config import preset
+    from keras_dqn.presets import preset
     from keras_dqn.network import DeepQNetwork, StepOptions
     options = StepOptions(fuse_update=fused, xla_prefix=not os.environ.get("BENCH_NO_XLA_PREFIX"),
                           call_traced=not os.environ.get("BENCH_POLY_CALL"))

@@ -23,7 +23,7 @@ def filled_agent(preset_name, replay, memory_size=None):
     from keras_dqn import cli
     from keras_dqn import environment
     from keras_dqn.agent import Agent
-    from keras_dqn.config import preset
+    from keras_dqn.presets import preset
     cli.quiet_tensorflow()
     config = preset(preset_name).replace(replay=replay, seed=0, max_steps=100_000,
                                          learner_thread=False)

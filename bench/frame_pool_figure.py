@@ -12,7 +12,7 @@ from PIL import Image, ImageDraw
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from keras_dqn.config import preset  # noqa: E402
+from keras_dqn.presets import preset  # noqa: E402
 from keras_dqn.environment import make_gym_env  # noqa: E402
 
 

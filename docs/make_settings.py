@@ -9,7 +9,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from keras_dqn.car_racing import REPORT as CAR  # noqa: E402
-from keras_dqn.config import _shown  # noqa: E402
+from keras_dqn.overrides import _shown  # noqa: E402
 from keras_dqn.report import CORE  # noqa: E402
 
 PAGE = ROOT / "docs" / "settings.md"

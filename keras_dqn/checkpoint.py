@@ -26,7 +26,8 @@ import h5py
 import numpy as np
 
 from keras_dqn import report as reports_module
-from keras_dqn.config import VERSION, upgrade_settings
+from keras_dqn.config import VERSION
+from keras_dqn.legacy import upgrade_settings
 from keras_dqn.errors import UserError
 
 GROUP = "dqn_agent"
@@ -336,7 +337,8 @@ def _settings(path, text, reports):
     """The saved settings as the Config of the report they name (version 0.1's upgraded),
     validated as --set values are."""
     try:
-        text = upgrade_settings(text)
+        text = upgrade_settings(text, lambda: {report.name: report.legacy_fields for report
+                                               in reports_module.all_reports(reports or {})})
         name = json.loads(text)["report"]
         return reports_module.find(name, reports or {}).config_class.from_json(text)
     except UserError as error:

@@ -27,7 +27,8 @@ from keras_dqn import plotting
 from keras_dqn import report as reports_module
 from keras_dqn import training
 from keras_dqn import video
-from keras_dqn.config import VERSION, apply_overrides, show
+from keras_dqn.config import VERSION
+from keras_dqn.overrides import apply_overrides, show
 from keras_dqn.errors import SecondInterrupt, Terminated, TrainingError, UserError, stop_on_sigterm
 from keras_dqn.lanes import Lanes
 from keras_dqn.run_folder import Run, sole_writer

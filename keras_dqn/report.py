@@ -13,6 +13,7 @@ import numpy as np
 
 from keras_dqn import config
 from keras_dqn import environment
+from keras_dqn import presets
 from keras_dqn.errors import UserError
 
 
@@ -52,10 +53,13 @@ class Report:
     callbacks: Callable = standard_callbacks
     # a line about each preset, for --help
     notes: dict = field(default_factory=dict)
+    # settings version 0.1 wrote into every checkpoint that are this report's now, with their
+    # defaults then (legacy.py: a core checkpoint of 0.1 must have left them so)
+    legacy_fields: dict = field(default_factory=dict)
 
 
-CORE = Report("core", config.Config, config.PRESETS, environment.make_gym_env,
-              notes=config.PRESET_NOTES)
+CORE = Report("core", config.Config, presets.PRESETS, environment.make_gym_env,
+              notes=presets.PRESET_NOTES)
 
 
 def find(name, reports):

@@ -113,7 +113,7 @@ def run_here(*args, cwd=None, module="main", timeout=300):
 
 @pytest.fixture
 def tiny_config():
-    from keras_dqn.config import preset
+    from keras_dqn.presets import preset
     return preset("cartpole").replace(hidden_units=(8,), memory_size=64, batch_size=8,
                                       learn_start=8, seed=0)
 

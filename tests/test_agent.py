@@ -15,7 +15,7 @@ def test_epsilon_decays_linearly_to_its_floor(tiny_config):
 
 
 def test_thesis_schedule_reaches_the_floor_after_a_million_steps(tiny_config):
-    from keras_dqn.config import preset
+    from keras_dqn.presets import preset
     thesis = preset("thesis")
     agent = make_agent(tiny_config.replace(epsilon=thesis.epsilon, epsilon_min=thesis.epsilon_min,
                                            epsilon_decay=thesis.epsilon_decay))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from keras_dqn.agent import Agent
-from keras_dqn.config import preset
+from keras_dqn.presets import preset
 from keras_dqn.network import DeepQNetwork
 from keras_dqn.replay_memory import ReplayMemory
 

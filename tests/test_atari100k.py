@@ -5,7 +5,8 @@ import json
 import pytest
 
 from conftest import run_here
-from keras_dqn.config import apply_overrides, preset
+from keras_dqn.overrides import apply_overrides
+from keras_dqn.presets import preset
 from keras_dqn.environment import make_gym_env
 from keras_dqn.errors import UserError
 from keras_dqn.evaluation import protocol

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from keras_dqn import augmentation
-from keras_dqn.config import preset
+from keras_dqn.presets import preset
 from keras_dqn.errors import UserError
 from keras_dqn.network import DeepQNetwork
 

@@ -35,7 +35,7 @@ def test_bursts_split_every_field_into_minibatches_in_the_steps_dtypes():
 
 
 def test_the_network_trains_the_same_on_a_batch_and_on_the_theses_tuple():
-    from keras_dqn.config import preset
+    from keras_dqn.presets import preset
     from keras_dqn.network import DeepQNetwork
 
     def net():

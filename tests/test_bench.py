@@ -107,7 +107,7 @@ ZOO_PRESETS = ["acrobot_zoo", "cartpole_zoo", "lunar_lander_zoo", "mountain_car_
 
 
 def test_the_zoo_text_holds_every_zoo_preset_s_env():
-    from keras_dqn.config import PRESETS
+    from keras_dqn.presets import PRESETS
     zoo_presets = sorted(name for name in PRESETS if name.endswith("_zoo"))
     assert zoo_presets == ZOO_PRESETS  # a new one needs its block above
     assert sorted(PRESETS[name].env_id for name in zoo_presets) == sorted(ZOO)
@@ -120,7 +120,7 @@ def test_sb3_receives_the_zoo_block(name):
     key by key, and the preset's network is the block's net_arch."""
     import re
 
-    from keras_dqn.config import PRESETS
+    from keras_dqn.presets import PRESETS
     config = PRESETS[name]
     zoo = ZOO[config.env_id]
     block = bench_classic.zoo_block(name)
@@ -174,7 +174,7 @@ def test_step_cost_times_acting_greedily(tmp_path):
     """bench_step_cost's act figure: a forward pass on every step, whatever the agent's
     epsilon was."""
     import bench_step_cost
-    from keras_dqn.config import preset
+    from keras_dqn.presets import preset
     from tests.conftest import training_parts
     config = preset("cartpole").replace(hidden_units=(8,), seed=0)
     agent, lanes, _ = training_parts(config, tmp_path)

@@ -487,7 +487,7 @@ def test_a_final_test_on_the_thesis_alias_id_ends_cleanly(tmp_path):
 
 
 def test_help_lists_every_preset_with_its_line():
-    from keras_dqn.config import PRESET_NOTES
+    from keras_dqn.presets import PRESET_NOTES
     result = run_here("--help")
     assert result.returncode == 0
     for name, note in [*PRESET_NOTES.items(), ("car_racing", "report 003"),
@@ -521,7 +521,7 @@ def test_the_memory_check_is_skipped_where_the_os_does_not_say(system, monkeypat
     on instead of failing at its first line."""
     import builtins
     from keras_dqn import cli
-    from keras_dqn.config import preset
+    from keras_dqn.presets import preset
     from keras_dqn.environment import make_gym_env
     real_open = builtins.open
 

@@ -1,4 +1,4 @@
-"""Settings: one source of truth (each field's default, meaning and limits on its own line),
+"""Settings: one source of truth (each field's default, meaning and limits in its own setting call),
 None where a setting is not set, the thesis's constructors reading their defaults from it, and
 version 0.1's checkpoints read as this version writes them."""
 import inspect
@@ -8,9 +8,12 @@ from dataclasses import fields
 import pytest
 
 from keras_dqn import checkpoint
-from keras_dqn import config as config_module
+from keras_dqn import legacy, overrides, presets
+from keras_dqn.car_racing import REPORT as CAR_REPORT
 from keras_dqn.car_racing.settings import PRESET as CAR, CarConfig
-from keras_dqn.config import Config, apply_overrides, preset
+from keras_dqn.config import Config
+from keras_dqn.overrides import apply_overrides
+from keras_dqn.presets import preset
 from keras_dqn.errors import UserError
 from tests.conftest import make_agent, trained_agent
 
@@ -120,25 +123,29 @@ def legacy_text(base, **changes):
     0 where a setting was unset, no report name."""
     data = json.loads(base.to_json())
     data.pop("report")
-    for name, unset in config_module._LEGACY_UNSET.items():
+    for name, unset in legacy._LEGACY_UNSET.items():
         if data[name] is None:
             data[name] = unset
     return json.dumps({"env_adapter": "gym", **CAR_FIELDS, **data, **changes})
 
 
+def upgrade(text):
+    return legacy.upgrade_settings(text, lambda: {"car_racing": CAR_REPORT.legacy_fields})
+
+
 def test_version_0_1_settings_are_read_with_none_for_unset():
-    upgraded = json.loads(config_module.upgrade_settings(legacy_text(Config())))
+    upgraded = json.loads(upgrade(legacy_text(Config())))
     assert upgraded["report"] == "core" and "env_adapter" not in upgraded
-    read = Config.from_json(config_module.upgrade_settings(legacy_text(
+    read = Config.from_json(upgrade(legacy_text(
         Config(), seed=7, gradient_steps=-1, eval_episodes=0, max_steps=0, crop_top=-1)))
     assert (read.seed, read.gradient_steps, read.eval_episodes, read.max_steps,
             read.crop_top) == (7, None, None, None, None)
-    car = json.loads(config_module.upgrade_settings(legacy_text(
+    car = json.loads(upgrade(legacy_text(
         CAR, env_adapter="car_racing", eval_frames=0)))
     assert car["report"] == "car_racing" and car["eval_frames"] is None
     assert CarConfig.from_json(json.dumps(car)).exploration == "gas"
     with pytest.raises(UserError, match="reward_increment is the car_racing report's now"):
-        config_module.upgrade_settings(legacy_text(Config(), reward_increment=0.5))
+        upgrade(legacy_text(Config(), reward_increment=0.5))
 
 
 def test_a_version_0_1_checkpoint_loads_and_resumes(tmp_path, tiny_config):
@@ -150,7 +157,7 @@ def test_a_version_0_1_checkpoint_loads_and_resumes(tmp_path, tiny_config):
         group.attrs["meta"] = json.dumps({**json.loads(group.attrs["meta"]), "format": 2})
         group.attrs["settings"] = legacy_text(tiny_config, seed=0)
         group.attrs["crc32"] = checkpoint._checksum(handle)
-    meta, settings = checkpoint.inspect(path)
+    meta, settings = checkpoint.inspect(path, {"car_racing": CAR_REPORT})  # as main.py's table
     assert settings == tiny_config
     assert "restored: 40 transitions" in checkpoint.restore(path, make_agent(tiny_config), meta)
 
@@ -173,11 +180,11 @@ def test_a_report_checkpoint_needs_its_report(tmp_path, tiny_config):
         checkpoint.inspect(path, {"car_racing": broken_package})
 
 
-@pytest.mark.parametrize("name", [*config_module.PRESETS, "car_racing", "car_racing_fast"])
+@pytest.mark.parametrize("name", [*presets.PRESETS, "car_racing", "car_racing_fast"])
 def test_show_lists_every_setting_with_a_value_that_set_reads_back_as_it_is(name):
     from keras_dqn.car_racing.settings import PRESETS as CAR_PRESETS
     config = CAR_PRESETS[name] if name in CAR_PRESETS else preset(name)
-    lines = config_module.show(config, name).splitlines()
+    lines = overrides.show(config, name).splitlines()
     assert len(lines) == 1 + len(fields(config))
     for item, line in zip(fields(config), lines[1:]):
         changed, shown_name, value = line[0], *line[2:].split()[:2]
@@ -193,3 +200,11 @@ def test_a_misspelt_setting_suggests_the_closest_names():
     with pytest.raises(UserError, match=r"--set zzzz: unknown setting \(`--config "
                                         r"PRESET --show` lists every setting\)"):
         apply_overrides(Config(), ["zzzz=1"])
+
+
+def test_the_fields_version_0_1_wrote_for_the_car_report_are_its_own_now():
+    """legacy.py drops them from a core checkpoint of 0.1 only because the car report has
+    them: each is a CarConfig setting the core's Config lacks."""
+    car_only = {f.name for f in fields(CarConfig)} - {f.name for f in fields(Config)}
+    assert set(CAR_REPORT.legacy_fields) <= car_only
+    assert set(CAR_REPORT.legacy_fields) == set(CAR_FIELDS)

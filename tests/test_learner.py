@@ -7,7 +7,7 @@ import tensorflow as tf
 from keras_dqn import callbacks, training
 from keras_dqn.callbacks import save_checkpoint
 from conftest import make_agent, training_parts
-from keras_dqn.config import preset
+from keras_dqn.presets import preset
 
 
 def cartpole(**changes):

@@ -85,7 +85,7 @@ def catch_config(seed=0):
     'same' costs 3.5 times the multiply-adds, 27 ms a step here instead of 9), 2-step returns
     (its 10 would span whole 5-step games, never bootstrapped; with 2, the first three moves'
     values come through the target), a 2.5 times faster Adam, and a schedule for 3,000 steps."""
-    from keras_dqn.config import preset
+    from keras_dqn.presets import preset
     return preset("atari100k").replace(
         env_id=CATCH_ID, crop_top=None, crop_bottom=None, frame_pool=1,
         repeat_action_probability=None, frame_size=36, conv_padding="valid", n_step=2,

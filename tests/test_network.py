@@ -4,7 +4,7 @@ import keras
 import numpy as np
 import pytest
 
-from keras_dqn.config import preset
+from keras_dqn.presets import preset
 from keras_dqn.network import DeepQNetwork, StepOptions
 
 # Columns of the thesis's table 2.3 (actions Up, Down, Left, Right).

@@ -9,7 +9,7 @@ from keras_dqn import precision
 from keras_dqn import numpy_policy
 from keras_dqn.car_racing import car_cnn
 from keras_dqn.car_racing.settings import PRESET as CAR
-from keras_dqn.config import preset
+from keras_dqn.presets import preset
 from keras_dqn.network import DeepQNetwork
 
 RNG = np.random.default_rng(0)

@@ -2,7 +2,7 @@ import gymnasium as gym
 import numpy as np
 
 from keras_dqn import environment
-from keras_dqn.config import preset
+from keras_dqn.presets import preset
 from keras_dqn.errors import UserError
 from keras_dqn.preprocessing import preprocess, shift
 

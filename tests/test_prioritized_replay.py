@@ -8,7 +8,8 @@ import pytest
 
 from keras_dqn import checkpoint
 from keras_dqn.agent import Agent
-from keras_dqn.config import UserError, preset
+from keras_dqn.errors import UserError
+from keras_dqn.presets import preset
 from keras_dqn.network import DeepQNetwork
 from keras_dqn.replay_memory import PrioritizedReplayMemory
 from keras_dqn.sum_tree import SumTree

@@ -11,7 +11,7 @@ from keras_dqn import checkpoint
 from keras_dqn import environment
 from keras_dqn import plotting
 from keras_dqn import resume
-from keras_dqn.config import preset
+from keras_dqn.presets import preset
 from tests.conftest import ROOT, run_main, started
 
 

@@ -7,7 +7,7 @@ import pytest
 from keras_dqn import callbacks
 from keras_dqn import evaluation
 from keras_dqn import training
-from keras_dqn.config import preset
+from keras_dqn.presets import preset
 from tests.conftest import run_here, training_parts
 
 

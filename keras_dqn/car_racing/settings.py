@@ -13,22 +13,38 @@ CAR_FRAME = 96  # CarRacing's state_pixels, fed as they are
 class CarConfig(Config):
     REPORT: ClassVar[str] = "car_racing"
 
-    env_id: str = setting("CarRacing-v3", "a CarRacing id (the continuous env behind the action table)")
-    network: str = setting("car_cnn", "hidden layers: the report's (appendix C) or the core's", choices=("car_cnn", "thesis_cnn", "mlp"), fixed=True)
-    dropout: float = setting(0.0, "dropout rate after car_cnn's dense layer (sessions 21-23)", minimum=0, below=1, fixed=True)
-    car_actions: int = setting(5, "the action table of appendix B: 5 (selected) or 12 (all)", choices=(5, 12), fixed=True)
-    exploration: str = setting("gas", "random actions: uniform, or gas (gas actions weigh gas_weight)", choices=("uniform", "gas"))
-    gas_weight: float = setting(15.0, "exploration=gas: a gas action's weight, the others' is 1", minimum=1)
-    max_negative_rewards: int = setting(8, "early stop after N consecutive negative rewards; 0 = off", minimum=0)
-    early_stop_grace: int = setting(10, "agent steps at an episode's start that the early stop ignores", minimum=0)
-    early_stop_terminal: bool = setting(True, "an early stop ends the target (else it is a truncation)")
+    env_id: str = setting("CarRacing-v3",
+        what="a CarRacing id (the continuous env behind the action table)")
+    network: str = setting("car_cnn", choices=("car_cnn", "thesis_cnn", "mlp"), fixed=True,
+        what="hidden layers: the report's (appendix C) or the core's")
+    dropout: float = setting(0.0, minimum=0, below=1, fixed=True,
+        what="dropout rate after car_cnn's dense layer (sessions 21-23)")
+    car_actions: int = setting(5, choices=(5, 12), fixed=True,
+        what="the action table of appendix B: 5 (selected) or 12 (all)")
+    exploration: str = setting("gas", choices=("uniform", "gas"),
+        what="random actions: uniform, or gas (gas actions weigh gas_weight)")
+    gas_weight: float = setting(15.0, minimum=1,
+        what="exploration=gas: a gas action's weight, the others' is 1")
+    max_negative_rewards: int = setting(8, minimum=0,
+        what="early stop after N consecutive negative rewards; 0 = off")
+    early_stop_grace: int = setting(10, minimum=0,
+        what="agent steps at an episode's start that the early stop ignores")
+    early_stop_terminal: bool = setting(True,
+        what="an early stop ends the target (else it is a truncation)")
     early_stop_in_eval: bool = setting(False, "evaluations play whole episodes unless this is set")
-    reward_increment: float = setting(0.2, "learn reward + increment * steps into the episode", minimum=0)
-    reward_increment_on: str = setting("positive", "steps that earned a reward (positive) | all", choices=("positive", "all"))
-    skip_penalty: float = setting(0.0, "learning only: the stored reward loses this on a step that skips tiles (a cut corner); the score and the test keep the env's", minimum=0)
+    reward_increment: float = setting(0.2, minimum=0,
+        what="learn reward + increment * steps into the episode")
+    reward_increment_on: str = setting("positive", choices=("positive", "all"),
+        what="steps that earned a reward (positive) | all")
+    skip_penalty: float = setting(0.0, minimum=0,
+        what="learning only: the stored reward loses this on a step that skips tiles (a cut "
+             "corner); the score and the test keep the env's")
     # "bar" is what a checkpoint saved before this setting existed was fed; the presets say "score"
-    mask: str = setting("bar", "bar: the whole indicator bar black | score: only the score digits (the report's black square), the indicators kept", choices=("bar", "score"), fixed=True)
-    best_by: str = setting("avg100", "avg100: best.h5 by the 100-episode training average; eval: [mean]_best.h5", choices=("avg100", "eval"))
+    mask: str = setting("bar", choices=("bar", "score"), fixed=True,
+        what="bar: the whole indicator bar black | score: only the score digits (the report's "
+             "black square), the indicators kept")
+    best_by: str = setting("avg100", choices=("avg100", "eval"),
+        what="avg100: best.h5 by the 100-episode training average; eval: [mean]_best.h5")
 
     def _check_together(self):
         super()._check_together()
@@ -68,3 +84,10 @@ NOTES = {"car_racing": "report 003: CarRacing-v3 from pixels, 5 actions, the rep
          "car_racing_fast": "report 003 tuned (issue 15): Double + Dueling DQN, 3-step returns, "
                             "a gradient step every 2 steps, lr halved every 50k training steps, "
                             "best by evaluation, 400k steps"}
+
+# Version 0.1 wrote these into every checkpoint, the core's too, with these defaults (legacy.py)
+LEGACY_0_1_DEFAULTS = {
+    "car_actions": 5, "gas_weight": 15.0, "exploration": "uniform", "best_by": "eval",
+    "dropout": 0.0, "max_negative_rewards": 0, "early_stop_grace": 0,
+    "early_stop_terminal": True, "early_stop_in_eval": False, "reward_increment": 0.0,
+    "reward_increment_on": "positive"}

@@ -12,7 +12,7 @@ import numpy as np
 
 from keras_dqn import environment
 from keras_dqn import report as reports_module
-from keras_dqn.config import apply_overrides, unknown_setting
+from keras_dqn.overrides import apply_overrides, unknown_setting
 from keras_dqn.errors import UserError
 
 FORMAT = 1

@@ -95,13 +95,13 @@ FORWARD_CODE = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
 import numpy as np
-from keras_dqn import cli
+from keras_dqn import building
 from keras_dqn.presets import preset
 from keras_dqn.report import CORE
 from keras_dqn.preprocessing import FramePipeline
 config = preset("thesis").replace(seed=0)
 pipeline = FramePipeline(None, 4, (84, 84), np.uint8)
-agent = cli.build_agent(CORE, config, pipeline, 9)
+agent = building.build_agent(CORE, config, pipeline, 9)
 state = np.zeros((4, 84, 84), np.uint8)
 for _ in range(20):
     agent.max_q(state)

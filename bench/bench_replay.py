@@ -20,11 +20,11 @@ sys.path.insert(0, str(ROOT))
 
 def filled_agent(preset_name, replay, memory_size=None):
     import numpy as np
-    from keras_dqn import cli
+    from keras_dqn import building
     from keras_dqn import environment
     from keras_dqn.agent import Agent
     from keras_dqn.presets import preset
-    cli.quiet_tensorflow()
+    building.quiet_tensorflow()
     config = preset(preset_name).replace(replay=replay, seed=0, max_steps=100_000,
                                          learner_thread=False)
     if memory_size:

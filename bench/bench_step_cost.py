@@ -34,11 +34,11 @@ def train(run_dir, steps, load=None):
 
 def loaded(path):
     from keras_dqn import checkpoint
-    from keras_dqn import cli
+    from keras_dqn import building
     from keras_dqn.report import CORE
     meta, config = checkpoint.inspect(path)
     env, pipeline = CORE.make_env(config)
-    agent = cli.build_agent(CORE, config, pipeline, int(env.action_space.n))
+    agent = building.build_agent(CORE, config, pipeline, int(env.action_space.n))
     checkpoint.restore(path, agent, meta)
     observation, _ = env.reset(seed=0)
     pipeline.reset(observation)

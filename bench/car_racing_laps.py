@@ -102,7 +102,7 @@ def main(argv=None):
 
 
 def play_test(argv):
-    from keras_dqn import cli
+    from keras_dqn import building, cli
     from keras_dqn import evaluation
     from keras_dqn.errors import UserError
     from keras_dqn.car_racing.__main__ import REPORTS
@@ -124,7 +124,7 @@ def play_test(argv):
     env, pipeline = report.make_env(config, for_eval=True)
     env = LapRecord(env, mine.trace, action_table(config.car_actions))
     try:
-        agent = cli.prepared_agent(args, report, config, meta, env, pipeline, training=False)
+        agent = building.prepared_agent(args.load, report, config, meta, env, pipeline, training=False)
         result = evaluation.evaluate(agent, env, pipeline, mine.episodes, seed=config.seed + 1)
     finally:
         env.close()

@@ -8,17 +8,12 @@ TensorFlow is imported wherever possible.
 import argparse
 import contextlib
 import json
-import logging
 import os
 import signal
 import sys
-import tempfile
-import time
 from pathlib import Path
 
-import gymnasium
-import numpy as np
-
+from keras_dqn import building
 from keras_dqn import callbacks
 from keras_dqn import checkpoint
 from keras_dqn import environment
@@ -31,7 +26,7 @@ from keras_dqn.config import VERSION
 from keras_dqn.overrides import apply_overrides, show
 from keras_dqn.errors import SecondInterrupt, Terminated, TrainingError, UserError, stop_on_sigterm
 from keras_dqn.lanes import Lanes
-from keras_dqn.run_folder import Run, sole_writer
+from keras_dqn.run_folder import Run, check_run_dir, run_dir_of, sole_writer, writable_run_dir
 
 STOPPED = 130  # exit code of a test that a signal cut short: its figures are not a result
 
@@ -109,165 +104,6 @@ def resolve_config(args, reports, default_preset="thesis"):
     return report, config.validate(), meta
 
 
-def check_run_dir(args, run_dir):
-    """Training writes RUN/checkpoint.h5 and RUN/log.csv: refuse where that would overwrite a
-    run other than the one being resumed (a best file's folder, a fresh start in a used one)."""
-    held = [name for name in ("checkpoint.h5", "log.csv") if (run_dir / name).exists()]
-    held += sorted(path.name for path in run_dir.glob("*best.h5"))
-    newest = run_dir / "checkpoint.h5"
-    resuming = args.load and newest.exists() and newest.samefile(args.load)
-    if not held or resuming:
-        return
-    resume = f"resume with --load {newest}, or " if newest.exists() else ""
-    if args.load:
-        raise UserError(f"{args.load} is not {run_dir}'s newest state: training from it there "
-                        f"would overwrite its {' and '.join(held)}; {resume}go on from "
-                        f"{Path(args.load).name} in a new folder with --run-dir NEW")
-    raise UserError(f"{run_dir} already holds a run ({', '.join(held)}); {resume}choose a new "
-                    f"--run-dir")
-
-
-def run_dir_of(args, config):
-    """--run-dir, or --load's folder, or a new checkpoints/<env>-<time>."""
-    if args.run_dir:
-        return Path(args.run_dir)
-    if args.load:
-        return Path(args.load).parent
-    slug = config.env_id.replace("/", "_")
-    return Path("checkpoints") / f"{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
-
-
-def writable_run_dir(args, config):
-    """The folder a test's videos go to (training holds its folder with `sole_writer`)."""
-    run_dir = run_dir_of(args, config)
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=run_dir):
-            pass
-    except OSError as error:
-        raise UserError(f"run folder {run_dir} is not writable ({error.strerror}); "
-                        f"choose another with --run-dir") from None
-    return run_dir
-
-
-def available_memory():
-    """Bytes of memory free now, or None where the OS does not say (macOS has no
-    SC_AVPHYS_PAGES, Windows no sysconf): the memory check is then skipped, not failed."""
-    try:
-        with open("/proc/meminfo") as handle:
-            for line in handle:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
-    except (AttributeError, ValueError, OSError):
-        return None
-
-
-def replay_bytes(config, pipeline):
-    frame = pipeline.frame_dtype.itemsize
-    for size in pipeline.frame_shape:
-        frame *= size
-    slots = config.memory_size * (frame + 4 + 4 + 3)  # frame, action, reward, 3 flags
-    if config.replay == "prioritized":  # the sum tree: 2 float64 nodes a leaf, 2^k leaves
-        slots += 16 << max(0, (config.memory_size - 1).bit_length())
-    return slots
-
-
-def check_memory(config, pipeline):
-    needed, free = replay_bytes(config, pipeline), available_memory()
-    per = needed / config.memory_size
-    print(f"replay memory: {config.memory_size:,} transitions, {needed / 1e9:.3g} GB "
-          f"({per:,.0f} bytes each)", flush=True)
-    if free is not None and needed > free:
-        raise UserError(f"replay memory needs {needed / 1e9:.2f} GB but only {free / 1e9:.2f} GB "
-                        f"is free; lower memory_size (--set memory_size=...)")
-
-
-def quiet_tensorflow():
-    """Import TensorFlow without its start-up banner: TF_CPP_MIN_LOG_LEVEL set from inside the
-    process does not silence it, so stderr is closed for the import alone."""
-    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
-    logging.getLogger("absl").setLevel(logging.ERROR)
-    saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
-    try:  # stderr comes back whatever happens, a Ctrl-C right after it was closed included
-        os.dup2(null, 2)
-        import tensorflow as tf
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(null)
-    tf.get_logger().setLevel("ERROR")
-    return tf
-
-
-def observation_bounds(config, observation_space):
-    """The env's observation box for normalize_inputs (None when the setting is off)."""
-    if not config.normalize_inputs:
-        return None
-    low, high = (np.asarray(getattr(observation_space, name, np.inf), dtype=np.float64)
-                 for name in ("low", "high"))
-    if not (np.isfinite(low).all() and np.isfinite(high).all()):
-        raise UserError(f"normalize_inputs: {config.env_id}'s observations have no finite "
-                        f"bounds to scale by; set normalize_inputs=0")
-    return low, high
-
-
-def build_agent(report, config, pipeline, total_action, observation_space=None):
-    """The agent for these settings, with the report's network builders and exploration rule;
-    TensorFlow is imported here, quietly, and seeded."""
-    tf = quiet_tensorflow()
-    import keras
-    from keras_dqn.agent import Agent  # imports TensorFlow: only once the settings are known good
-    keras.utils.set_random_seed(config.seed)
-    if config.deterministic:
-        tf.config.experimental.enable_op_determinism()
-    bounds = observation_bounds(config, observation_space)
-    try:
-        return Agent(total_action, input_dimension=pipeline.state_shape, config=config,
-                     frame_dtype=pipeline.frame_dtype, observation_bounds=bounds,
-                     exploration=report.exploration, builders=report.networks)
-    except UserError:  # the network's own refusal already says what to change
-        raise
-    except Exception as error:  # Keras refusing the layers these settings make, or memory
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise UserError(f"network={config.network} cannot be built for states "
-                        f"{pipeline.state_shape} with these settings ({type(error).__name__}: "
-                        f"{reason}); check network, hidden_units, frame_size, frame_stack and memory_size"
-                        ) from None
-
-
-def prepared_agent(args, report, config, meta, env, pipeline, training=True):
-    """The agent for `env`, with --load's checkpoint restored into it when one is given
-    (for training: with its replay memory, and its training step traced up front)."""
-    total_action = int(env.action_space.n)
-    if meta is not None:
-        checkpoint.check_fits(args.load, meta, pipeline.state_shape, total_action, config.env_id)
-    if training:
-        check_memory(config, pipeline)
-    agent = build_agent(report, config, pipeline, total_action, env.observation_space)
-    if training:
-        agent.networks.trace()
-    if meta is not None:
-        replay_note = checkpoint.restore(args.load, agent, meta, with_replay=training)
-        print(f"resumed {args.load}: step {agent.step_count:,}, training # "
-              f"{agent.training_count:,}, epsilon {agent.epsilon:.4f}"
-              + (f"; {replay_note}" if replay_note else ""), flush=True)
-    return agent
-
-
-def evaluation_env(report, config, run_dir, record, prefix="eval"):
-    """The env tests and evaluations play, with every episode recorded to
-    run_dir/videos/PREFIX-episode-K.mp4 when `record`."""
-    env, pipeline = report.make_env(config, render_mode="rgb_array" if record else None,
-                                    for_eval=True)
-    if record:
-        env = video.EpisodeVideo(env, run_dir / "videos", prefix)
-    return env, pipeline
-
-
 def check_video(args, config=None):
     if not args.video:
         return
@@ -290,11 +126,12 @@ def evaluate_checkpoint(args, episodes, reports, default_preset="thesis"):
     """--load's checkpoint played for `episodes` test episodes: (result dict, config)."""
     report, config, meta = resolve_config(args, reports, default_preset)
     check_video(args)
-    run_dir = writable_run_dir(args, config) if args.video else None
+    run_dir = writable_run_dir(config, args.run_dir, args.load) if args.video else None
     print_note(config)
-    env, pipeline = evaluation_env(report, config, run_dir, args.video, prefix="test")
+    env, pipeline = evaluation.evaluation_env(report, config, run_dir, args.video, prefix="test")
     try:
-        agent = prepared_agent(args, report, config, meta, env, pipeline, training=False)
+        agent = building.prepared_agent(args.load, report, config, meta, env, pipeline,
+                                        training=False)
         stop = training.StopFlag("stopping the test (nothing to save)").install()
         protocol = evaluation.protocol(config, env, episodes)
         print(f"protocol: {protocol}", flush=True)
@@ -329,10 +166,10 @@ def run(args, reports, default_preset="thesis"):
         report, config, meta = resolve_config(args, reports, default_preset)
         check_video(args, config)
         print_note(config)
-        run_dir = run_dir_of(args, config)
+        run_dir = run_dir_of(config, args.run_dir, args.load)
         if not named:
             held.enter_context(sole_writer(run_dir))
-        check_run_dir(args, run_dir)
+        check_run_dir(run_dir, args.load)
         return train_in(run_dir, args, report, config, meta)
 
 
@@ -340,7 +177,7 @@ def train_in(run_dir, args, report, config, meta):
     """The training run in `run_dir` (this process its one writer), then its final test."""
     lanes = Lanes(config, report.make_env, training_video(args, config, run_dir, meta))
     try:
-        agent = prepared_agent(args, report, config, meta, lanes, lanes.pipeline)
+        agent = building.prepared_agent(args.load, report, config, meta, lanes, lanes.pipeline)
     except BaseException:  # a refusal (or Ctrl-C) before training: the env workers end too
         lanes.close()
         raise
@@ -348,21 +185,22 @@ def train_in(run_dir, args, report, config, meta):
     print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
           f"{config.num_envs} env{'s' if config.num_envs > 1 else ''}, "
           f"{agent.networks.precision})", flush=True)
-    eval_env = evaluation_env(report, config, run_dir, args.video) if config.eval_every else None
+    eval_env = (evaluation.evaluation_env(report, config, run_dir, args.video)
+                if config.eval_every else None)
     try:
+        plugins = run_callbacks(args, config, eval_env, report.plots, run_dir)
         summary = training.train(
-            agent, lanes, config, Run(run_dir, meta, config.tensorboard), args.steps,
-            args.episodes, report.callbacks(config, run_callbacks(args, config, eval_env,
-                                                                  report.plots, run_dir)),
-            stop, config.seed + agent.step_count,
-            checkpoint.read_episode(args.load, meta) if meta else None, report.learn_reward)
+            agent, lanes, config, Run(run_dir, meta, config.tensorboard), steps=args.steps,
+            episodes=args.episodes, callbacks=report.callbacks(config, plugins), stop=stop,
+            seed=config.seed + agent.step_count, learn_reward=report.learn_reward,
+            saved_game=checkpoint.read_episode(args.load, meta) if meta else None)
         if summary["checkpoint"] is None:  # the line above says why
             raise TrainingError(unsaved(run_dir, summary))
         print(f"checkpoint: {summary['checkpoint']} (step {summary['steps']:,}, "
               f"{summary['episodes']} episodes)", flush=True)
-        if final_test_due(config, agent, summary):
-            summary["final_eval"] = final_test(report, agent, config, run_dir, args.video,
-                                               summary, stop)
+        if evaluation.final_test_due(config, agent, summary):
+            summary["final_eval"] = evaluation.final_test(
+                report, agent, config, run_dir, args.video, summary, stop)
             summary["interrupted"] = stop.requested
     finally:
         lanes.close()
@@ -410,40 +248,6 @@ def show_command(args, reports, default_preset):
     source = args.load or f"--config {args.config or default_preset}"
     print(show(config, f"{source} ({config.REPORT} report)"))
     return 0
-
-
-def final_test_due(config, agent, summary):
-    """The run's budget is spent (max_steps, or none set) and nothing stopped it."""
-    return bool(config.final_eval_episodes and not summary["interrupted"]
-                and (config.max_steps is None or agent.step_count >= config.max_steps))
-
-
-def final_test(report, agent, config, run_dir, record, summary, stop):
-    """Test for final_eval_episodes (with the best evaluation's weights when final_eval_best,
-    the assignment's best_weights) and say whether the env is solved."""
-    source, best = "the final weights", summary.get("best_path")
-    if config.final_eval_best and best and Path(best).exists():
-        checkpoint.inspect(best, {report.name: report})  # complete and undamaged, or one line
-        agent.networks.set_weights(checkpoint.load_network(best).get_weights())
-        source = f"the best weights ({Path(best).name})"
-    env, pipeline = evaluation_env(report, config, run_dir, record, prefix="final-test")
-    try:
-        protocol = evaluation.protocol(config, env, config.final_eval_episodes)
-        print(f"final test protocol: {protocol}", flush=True)
-        result = evaluation.evaluate(agent, env, pipeline, config.final_eval_episodes,
-                                     stop=stop, seed=config.seed + 10_000)
-        result["protocol"] = protocol
-    finally:
-        env.close()
-    threshold = gymnasium.spec(environment.resolve_env_id(config.env_id)[0]).reward_threshold
-    verdict = ""
-    if threshold is not None:  # only a whole test is judged
-        result["solved"] = result["complete"] and result["mean"] >= threshold
-        verdict = ("" if not result["complete"] else
-                   f": solved (threshold {threshold:g})" if result["solved"]
-                   else f": not solved (threshold {threshold:g})")
-    print(evaluation.describe(result, f"Final evaluation with {source}") + verdict, flush=True)
-    return result
 
 
 def plot_command(argv, prog="main.py"):

@@ -1,10 +1,15 @@
 """The thesis's `evaluate` (chapter 5.4.4): the agent plays with epsilon_test, and what its
-scores say (or that a stop cut the test short, so they say nothing); and the protocol a test
-ran under, in words."""
+scores say (or that a stop cut the test short, so they say nothing); the protocol a test ran
+under, in words; and a run's final test (with the best weights, judged against the env's
+reward threshold)."""
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 
-from keras_dqn.environment import frames_per_step
+from keras_dqn import checkpoint
+from keras_dqn import video
+from keras_dqn.environment import frames_per_step, resolve_env_id
 
 
 def evaluate(agent, env, pipeline, episodes=None, frames=None, stop=None, seed=None):
@@ -106,3 +111,47 @@ def _cap(env, ale):
     if frames and per_step:
         return [f"a game capped at {frames // per_step:,} agent steps ({frames:,} frames)"] + sticky
     return ([f"a game capped at {frames:,} frames"] if frames else []) + sticky
+
+
+def evaluation_env(report, config, run_dir, record, prefix="eval"):
+    """The env tests and evaluations play, with every episode recorded to
+    run_dir/videos/PREFIX-episode-K.mp4 when `record`."""
+    env, pipeline = report.make_env(config, render_mode="rgb_array" if record else None,
+                                    for_eval=True)
+    if record:
+        env = video.EpisodeVideo(env, run_dir / "videos", prefix)
+    return env, pipeline
+
+
+def final_test_due(config, agent, summary):
+    """The run's budget is spent (max_steps, or none set) and nothing stopped it."""
+    return bool(config.final_eval_episodes and not summary["interrupted"]
+                and (config.max_steps is None or agent.step_count >= config.max_steps))
+
+
+def final_test(report, agent, config, run_dir, record, summary, stop):
+    """Test for final_eval_episodes (with the best evaluation's weights when final_eval_best,
+    the assignment's best_weights) and say whether the env is solved."""
+    source, best = "the final weights", summary.get("best_path")
+    if config.final_eval_best and best and Path(best).exists():
+        checkpoint.inspect(best, {report.name: report})  # complete and undamaged, or one line
+        agent.networks.set_weights(checkpoint.load_network(best).get_weights())
+        source = f"the best weights ({Path(best).name})"
+    env, pipeline = evaluation_env(report, config, run_dir, record, prefix="final-test")
+    try:
+        words = protocol(config, env, config.final_eval_episodes)
+        print(f"final test protocol: {words}", flush=True)
+        result = evaluate(agent, env, pipeline, config.final_eval_episodes, stop=stop,
+                          seed=config.seed + 10_000)
+        result["protocol"] = words
+    finally:
+        env.close()
+    threshold = gym.spec(resolve_env_id(config.env_id)[0]).reward_threshold
+    verdict = ""
+    if threshold is not None:  # only a whole test is judged
+        result["solved"] = result["complete"] and result["mean"] >= threshold
+        verdict = ("" if not result["complete"] else
+                   f": solved (threshold {threshold:g})" if result["solved"]
+                   else f": not solved (threshold {threshold:g})")
+    print(describe(result, f"Final evaluation with {source}") + verdict, flush=True)
+    return result

@@ -10,8 +10,11 @@ the real next state while a terminal one does not. With n-step returns a transit
 only once its window is complete: n steps written after it, or a terminal or its episode's end
 within them (Dopamine's `invalid_range`); the newest n - 1 of an open episode wait.
 """
+import os
+
 import numpy as np
 
+from keras_dqn.errors import UserError
 from keras_dqn.sum_tree import SumTree
 
 
@@ -395,3 +398,41 @@ class PrioritizedReplayMemory(ReplayMemory):
             self.writes = int(writes)
         # an older file gave the waiting n-step transitions a priority too
         self.tree.set(every, np.where(self._sampleable(every), priorities, 0.0))
+
+
+# the memory a run's replay needs, checked before anything is allocated
+def available_memory():
+    """Bytes of memory free now, or None where the OS does not say (macOS has no
+    SC_AVPHYS_PAGES, Windows no sysconf): the memory check is then skipped, not failed."""
+    try:
+        with open("/proc/meminfo") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def replay_bytes(config, pipeline):
+    """Bytes the replay memory of these settings allocates for frames of `pipeline`."""
+    frame = pipeline.frame_dtype.itemsize
+    for size in pipeline.frame_shape:
+        frame *= size
+    slots = config.memory_size * (frame + 4 + 4 + 3)  # frame, action, reward, 3 flags
+    if config.replay == "prioritized":  # the sum tree: 2 float64 nodes a leaf, 2^k leaves
+        slots += 16 << max(0, (config.memory_size - 1).bit_length())
+    return slots
+
+
+def check_memory(config, pipeline):
+    needed, free = replay_bytes(config, pipeline), available_memory()
+    per = needed / config.memory_size
+    print(f"replay memory: {config.memory_size:,} transitions, {needed / 1e9:.3g} GB "
+          f"({per:,.0f} bytes each)", flush=True)
+    if free is not None and needed > free:
+        raise UserError(f"replay memory needs {needed / 1e9:.2f} GB but only {free / 1e9:.2f} GB "
+                        f"is free; lower memory_size (--set memory_size=...)")

@@ -1,12 +1,14 @@
 """`Run`: a run folder and the counters that belong to the run rather than to the agent.
 
 The folder holds `log.csv` (a row per episode), `checkpoint.h5` (+ replay), the best files,
-the plots, `preprocessed.png` and TensorBoard scalars.
+the plots, `preprocessed.png` and TensorBoard scalars. `sole_writer` holds it for one process;
+`check_run_dir` refuses a start that would overwrite another run in it.
 """
 import contextlib
 import csv
 import math
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -126,6 +128,47 @@ def sole_writer(run_dir):
                 run_dir.rmdir()
         if handle is not None:
             os.close(handle)
+
+
+def check_run_dir(run_dir, load=None):
+    """Training writes RUN/checkpoint.h5 and RUN/log.csv: refuse where that would overwrite a
+    run other than the one being resumed (a best file's folder, a fresh start in a used one)."""
+    held = [name for name in ("checkpoint.h5", "log.csv") if (run_dir / name).exists()]
+    held += sorted(path.name for path in run_dir.glob("*best.h5"))
+    newest = run_dir / "checkpoint.h5"
+    resuming = load and newest.exists() and newest.samefile(load)
+    if not held or resuming:
+        return
+    resume = f"resume with --load {newest}, or " if newest.exists() else ""
+    if load:
+        raise UserError(f"{load} is not {run_dir}'s newest state: training from it there "
+                        f"would overwrite its {' and '.join(held)}; {resume}go on from "
+                        f"{Path(load).name} in a new folder with --run-dir NEW")
+    raise UserError(f"{run_dir} already holds a run ({', '.join(held)}); {resume}choose a new "
+                    f"--run-dir")
+
+
+def run_dir_of(config, run_dir=None, load=None):
+    """--run-dir, or --load's folder, or a new checkpoints/<env>-<time>."""
+    if run_dir:
+        return Path(run_dir)
+    if load:
+        return Path(load).parent
+    slug = config.env_id.replace("/", "_")
+    return Path("checkpoints") / f"{slug}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def writable_run_dir(config, run_dir=None, load=None):
+    """The folder a test's videos go to (training holds its folder with `sole_writer`)."""
+    run_dir = run_dir_of(config, run_dir, load)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=run_dir):
+            pass
+    except OSError as error:
+        raise UserError(f"run folder {run_dir} is not writable ({error.strerror}); "
+                        f"choose another with --run-dir") from None
+    return run_dir
 
 
 def _writable(step, run_dir, *args):

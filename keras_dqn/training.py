@@ -185,8 +185,8 @@ class Loop:
                 **ended}
 
 
-def train(agent, lanes, config, run, steps=0, episodes=0, callbacks=None, stop=None, seed=None,
-          saved_game=None, learn_reward=clipped_reward):
+def train(agent, lanes, config, run, *, steps=0, episodes=0, callbacks=None, stop=None,
+          seed=None, saved_game=None, learn_reward=clipped_reward):
     """Train for `steps` more env steps or `episodes` more games (or until max_episodes).
     `lanes` steps one env or several in parallel; every env step is one transition, counted by
     the epsilon schedule, the learning rule and the checkpoint and evaluation schedules.

@@ -121,15 +121,15 @@ def tiny_config():
 def training_parts(config, run_dir, report=None):
     """A real agent, real env lanes and a run folder for driving `training.train` directly,
     built from `report`'s pieces (the core's by default)."""
-    from keras_dqn import cli
+    from keras_dqn import building
     from keras_dqn.lanes import Lanes
     from keras_dqn.report import CORE
     from keras_dqn.run_folder import Run
     report = report or CORE
     run_dir.mkdir(parents=True, exist_ok=True)
     lanes = Lanes(config, report.make_env)
-    agent = cli.build_agent(report, config, lanes.pipeline, int(lanes.action_space.n),
-                            lanes.observation_space)
+    agent = building.build_agent(report, config, lanes.pipeline, int(lanes.action_space.n),
+                                 lanes.observation_space)
     return agent, lanes, Run(run_dir, tensorboard=config.tensorboard)
 
 

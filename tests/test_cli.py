@@ -229,7 +229,7 @@ def test_a_refused_start_leaves_no_run_folder(tmp_path):
 
 
 def test_a_network_keras_refuses_is_one_line_naming_the_settings():
-    from keras_dqn import cli
+    from keras_dqn import building
     from keras_dqn.car_racing import REPORT
     from keras_dqn.car_racing.settings import PRESET
     from keras_dqn.errors import UserError
@@ -237,7 +237,7 @@ def test_a_network_keras_refuses_is_one_line_naming_the_settings():
     too_small = FramePipeline(None, 3, (20, 20), "uint8")  # car_cnn's pools need 96x96
     with pytest.raises(UserError, match=r"network=car_cnn cannot be built for states "
                                         r"\(3, 20, 20\).*check network"):
-        cli.build_agent(REPORT, PRESET.replace(seed=0), too_small, 5)
+        building.build_agent(REPORT, PRESET.replace(seed=0), too_small, 5)
 
 
 def test_learning_starts_once_the_memory_is_full_when_learn_start_equals_its_size(tmp_path):
@@ -520,7 +520,7 @@ def test_the_memory_check_is_skipped_where_the_os_does_not_say(system, monkeypat
     and Windows has no os.sysconf at all: the replay's size is still printed, and the run goes
     on instead of failing at its first line."""
     import builtins
-    from keras_dqn import cli
+    from keras_dqn import replay_memory
     from keras_dqn.presets import preset
     from keras_dqn.environment import make_gym_env
     real_open = builtins.open
@@ -535,14 +535,14 @@ def test_the_memory_check_is_skipped_where_the_os_does_not_say(system, monkeypat
             if name == "SC_AVPHYS_PAGES":
                 raise ValueError("unrecognized configuration name")
             return 4096
-        monkeypatch.setattr(cli.os, "sysconf", sysconf)
+        monkeypatch.setattr(replay_memory.os, "sysconf", sysconf)
     else:
-        monkeypatch.delattr(cli.os, "sysconf")
-    assert cli.available_memory() is None
+        monkeypatch.delattr(replay_memory.os, "sysconf")
+    assert replay_memory.available_memory() is None
     config = preset("cartpole")
     env, pipeline = make_gym_env(config)
     env.close()
-    cli.check_memory(config, pipeline)
+    replay_memory.check_memory(config, pipeline)
     assert "replay memory: 50,000 transitions" in capsys.readouterr().out
 
 

@@ -303,15 +303,15 @@ SLOW_START = r"""
 import sys, time
 sys.path.insert(0, sys.argv[1])
 import main
-from keras_dqn import cli
-building = cli.prepared_agent
+from keras_dqn import building
+build = building.prepared_agent
 
 def prepared_agent(*args, **kwargs):
     print("building the agent", flush=True)
     time.sleep(60)
-    return building(*args, **kwargs)
+    return build(*args, **kwargs)
 
-cli.prepared_agent = prepared_agent
+building.prepared_agent = prepared_agent
 sys.exit(main.main(sys.argv[2:]))
 """
 

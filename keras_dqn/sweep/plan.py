@@ -162,7 +162,7 @@ def check_envs(report, configs, at_once):
     """Each distinct env the trials make is made once here, so what a run refuses about it
     (no discrete actions, a setting for another kind of env, no bounds to normalise by) is
     refused now; the replay memories of the trials that run at once must fit in memory."""
-    from keras_dqn import cli
+    from keras_dqn import building, replay_memory
     seen, largest = set(), 0
     for config in configs:
         key = (config.env_id, config.repeat_action_probability, config.action_repeat,
@@ -172,11 +172,11 @@ def check_envs(report, configs, at_once):
         seen.add(key)
         env, pipeline = report.make_env(config)
         try:
-            cli.observation_bounds(config, env.observation_space)
-            largest = max(largest, cli.replay_bytes(config, pipeline))
+            building.observation_bounds(config, env.observation_space)
+            largest = max(largest, replay_memory.replay_bytes(config, pipeline))
         finally:
             env.close()
-    needed, free = largest * at_once, cli.available_memory()
+    needed, free = largest * at_once, replay_memory.available_memory()
     if free is not None and needed > free:
         raise UserError(f"{at_once} trials at once need up to {needed / 1e9:.2f} GB of replay "
                         f"memory but {free / 1e9:.2f} GB is free; raise --cpus-per-trial (fewer "

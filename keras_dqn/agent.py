@@ -210,7 +210,7 @@ class Agent:
         return self.learner.take_losses() if self.learner else np.zeros(0, np.float32)
 
     def gradient_steps_due(self):
-        """Training steps owed after this env step: gradient_steps every train_every steps
+        """Gradient steps due after this env step: gradient_steps every train_every steps
         once learn_start transitions are stored (or the memory is full: episode ends take
         slots too, so a learn_start near memory_size is reached that way)."""
         config = self.config

@@ -120,7 +120,7 @@ class Evaluations(Callback):
             self.evaluate(loop)
 
     def evaluate(self, loop):
-        loop.settle()
+        loop.join_learner()
         agent, config = loop.agent, loop.config
         rng_state = agent.test_rng.bit_generator.state
         print(f"Evaluating at step {agent.step_count:,}", flush=True)
@@ -161,10 +161,10 @@ class Checkpoints(Callback):
             self.next = self._after(loop)
 
     def save(self, loop):
-        loop.learn_owed()  # a checkpoint never leaves gradient steps unaccounted
-        loop.settle()  # nor a burst in flight (the learner thread's), nor its losses
+        loop.learn_pending()  # a checkpoint never leaves gradient steps unaccounted
+        loop.join_learner()  # nor a burst in flight (the learner thread's), nor its losses
         return save_checkpoint(loop.agent, loop.run, loop.config,
-                               saved_game=resume.save_game(loop.games[0], loop.lanes))
+                               saved_game=resume.save_game(loop.games[0], loop.envs))
 
     def on_end(self, loop):
         saved = self.save(loop)

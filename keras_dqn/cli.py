@@ -25,7 +25,7 @@ from keras_dqn import video
 from keras_dqn.config import VERSION
 from keras_dqn.overrides import apply_overrides, show
 from keras_dqn.errors import SecondInterrupt, Terminated, TrainingError, UserError, stop_on_sigterm
-from keras_dqn.lanes import Lanes
+from keras_dqn.vector_env import VectorEnv
 from keras_dqn.run_folder import Run, check_run_dir, run_dir_of, sole_writer, writable_run_dir
 
 STOPPED = 130  # exit code of a test that a signal cut short: its figures are not a result
@@ -175,11 +175,11 @@ def run(args, reports, default_preset="thesis"):
 
 def train_in(run_dir, args, report, config, meta):
     """The training run in `run_dir` (this process its one writer), then its final test."""
-    lanes = Lanes(config, report.make_env, training_video(args, config, run_dir, meta))
+    envs = VectorEnv(config, report.make_env, training_video(args, config, run_dir, meta))
     try:
-        agent = building.prepared_agent(args.load, report, config, meta, lanes, lanes.pipeline)
+        agent = building.prepared_agent(args.load, report, config, meta, envs, envs.pipeline)
     except BaseException:  # a refusal (or Ctrl-C) before training: the env workers end too
-        lanes.close()
+        envs.close()
         raise
     stop = training.StopFlag().install()
     print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
@@ -190,7 +190,7 @@ def train_in(run_dir, args, report, config, meta):
     try:
         plugins = run_callbacks(args, config, eval_env, report.plots, run_dir)
         summary = training.train(
-            agent, lanes, config, Run(run_dir, meta, config.tensorboard), steps=args.steps,
+            agent, envs, config, Run(run_dir, meta, config.tensorboard), steps=args.steps,
             episodes=args.episodes, callbacks=report.callbacks(config, plugins), stop=stop,
             seed=config.seed + agent.step_count, learn_reward=report.learn_reward,
             saved_game=checkpoint.read_episode(args.load, meta) if meta else None)
@@ -203,7 +203,7 @@ def train_in(run_dir, args, report, config, meta):
                 report, agent, config, run_dir, args.video, summary, stop)
             summary["interrupted"] = stop.requested
     finally:
-        lanes.close()
+        envs.close()
         if eval_env is not None:
             eval_env[0].close()  # writes the last recorded evaluation episode
     if args.video and not (summary["last_eval"] or summary.get("final_eval") or
@@ -225,7 +225,7 @@ def unsaved(run_dir, summary):
 
 
 def training_video(args, config, run_dir, meta):
-    """Lanes' recording of lane 0's training games, or None (no --video, video_every=0)."""
+    """VectorEnv' recording of lane 0's training games, or None (no --video, video_every=0)."""
     if not (args.video and config.video_every):
         return None
     # a single env counts the run's games, so the recorded ones are episodes 1, N+1, ...;

@@ -69,7 +69,7 @@ class Config:
     normalize_inputs: bool = setting(False, fixed=True,
         what="a layer maps the env's observation bounds to [-1, 1]")
     learner_thread: bool = setting(False,
-        what="train the owed gradient steps in a thread while the envs step and the agent acts on "
+        what="train the pending gradient steps in a thread while the envs step and the agent acts on "
              "the weights before them (CPU runs, where it acts in NumPy); off under deterministic")
     augment: str = setting("none", choices=("none", "shift"),
         what="shift: each sampled s and s' moved by up to augment_pad pixels, edges repeated "

@@ -1,4 +1,4 @@
-"""`LearnerThread`: the gradient steps owed, trained in a background thread while the loop
+"""`LearnerThread`: the pending gradient steps, trained in a background thread while the loop
 acts and steps the envs. TensorFlow releases the GIL while a compiled call runs, so the
 training burst and the NumPy actor, the emulator and the replay's bookkeeping share the
 cores instead of taking turns.

@@ -88,11 +88,11 @@ def restore_env(env, values, arrays):
     return True
 
 
-def save_game(game, lanes):
+def save_game(game, envs):
     """Lane 0's game in progress with its env and frame stack as (plain values, arrays) for a
     checkpoint, or None where the env's state cannot be captured (parallel envs live in
     their worker processes; a Box2D world has no snapshot)."""
-    env_state = None if lanes.parallel else snapshot_env(lanes.env)
+    env_state = None if envs.parallel else snapshot_env(envs.env)
     if env_state is None:
         return None
     env_values, env_arrays = env_state
@@ -103,25 +103,25 @@ def save_game(game, lanes):
     return values, arrays
 
 
-def _resumed_game(game, lanes, saved):
+def _resumed_game(game, envs, saved):
     """`game` (lane 0's new game) set to the saved one, its env put back; False if the saved
     game does not fit this env."""
     values, arrays = saved
     env_arrays = {name[4:]: array for name, array in arrays.items() if name.startswith("env.")}
-    if lanes.parallel or not restore_env(lanes.env, values["env"], env_arrays):
+    if envs.parallel or not restore_env(envs.env, values["env"], env_arrays):
         return False
-    lanes.drop_recording()
+    envs.drop_recording()
     game.state = game.pipeline.resume(arrays["state"])
     game.lives, game.score, game.steps = values["lives"], float(values["score"]), int(values["steps"])
     game.losses = arrays["losses"].tolist()
     return True
 
 
-def resume_games(agent, lanes, games, saved):
+def resume_games(agent, envs, games, saved):
     """Go on with the checkpoint's game in progress (`saved`) in lane 0 where it fits; every
     lane that starts a new game instead closes its open episode in the replay memory.
     Returns whether the saved game goes on."""
-    resumed = saved is not None and _resumed_game(games[0], lanes, saved)
+    resumed = saved is not None and _resumed_game(games[0], envs, saved)
     for lane in range(len(games)):
         if lane > 0 or not resumed:
             agent.memory.lane(lane).abandon_episode()

@@ -58,8 +58,9 @@ class Budget:
         return loop.run.episode < config.max_episodes
 
 
-class Game:
-    """One lane's game in progress: its frame stack, lives, score, steps and losses."""
+class Episode:
+    """One env's episode in progress (a game, in the thesis's words): its frame stack, lives,
+    score, steps and losses."""
 
     def __init__(self, pipeline, observation, info):
         self.pipeline = pipeline
@@ -80,27 +81,27 @@ class Game:
 
 class Loop:
     """The state of one training invocation, which callbacks read: the agent, envs, run,
-    budget, games in progress, the gradient steps owed, and whether an evaluation a stop cut
+    budget, games in progress, the pending gradient steps, and whether an evaluation a stop cut
     short is due first."""
 
-    def __init__(self, agent, lanes, config, run, budget, callbacks, stop, learn_reward):
-        self.agent, self.lanes, self.config, self.run = agent, lanes, config, run
+    def __init__(self, agent, envs, config, run, budget, callbacks, stop, learn_reward):
+        self.agent, self.envs, self.config, self.run = agent, envs, config, run
         self.budget, self.callbacks, self.stop = budget, callbacks, stop
         self.learn_reward = learn_reward
-        self.done_steps = self.done_episodes = self.owed = 0
+        self.done_steps = self.done_episodes = self.pending_steps = 0
         self.games, self.eval_pending = [], False
 
     def play(self, seed=None, saved_game=None):
         """Train until the budget is spent or a stop is asked for; returns the summary."""
-        agent, lanes, config = self.agent, self.lanes, self.config
+        agent, envs, config = self.agent, self.envs, self.config
         self.begin(seed, saved_game)
         started = time.perf_counter()
         while self.budget.left(self) and not self.stop.requested:
             actions = agent.choose_actions([game.state for game in self.games])
-            lanes.step_async(actions)
-            self.learn_owed()  # parallel envs: the owed gradient steps run while they step
+            envs.step_async(actions)
+            self.learn_pending()  # parallel envs: the pending gradient steps run while they step
             for lane, (game, action, step) in enumerate(zip(self.games, actions,
-                                                            lanes.step_wait())):
+                                                            envs.step_wait())):
                 next_state, _ = game.pipeline.step(step.last_observation)
                 terminal = game.record(step, config.life_loss_terminal)
                 reward = (self.learn_reward(config, step.reward, game.steps)
@@ -110,30 +111,30 @@ class Loop:
                                        episode_end=step.ended, lane=lane)
                 game.state = next_state
                 agent.count_step()
-                self.owed += agent.gradient_steps_due()
-                if not lanes.parallel:
-                    self.learn_owed()
+                self.pending_steps += agent.gradient_steps_due()
+                if not envs.parallel:
+                    self.learn_pending()
                 self.done_steps += 1
                 self.notify("on_step")
                 if step.ended:
                     self.end_game(lane, game, step)
             self.notify("between_steps")
-        self.settle()
+        self.join_learner()
         # the games still in progress are not logged: lane 0's goes on in a resumed run
         return self.finish(time.perf_counter() - started)
 
     def begin(self, seed, saved_game):
         self.run.open_log(self.agent.step_count)
-        observations, infos = self.lanes.reset(seed=seed)
+        observations, infos = self.envs.reset(seed=seed)
         self.games = [self.new_game(lane, observation, info)
                       for lane, (observation, info) in enumerate(zip(observations, infos))]
-        if resume.resume_games(self.agent, self.lanes, self.games, saved_game):
+        if resume.resume_games(self.agent, self.envs, self.games, saved_game):
             print(f"resumed the game in progress at its step {self.games[0].steps}", flush=True)
         self.eval_pending = resume.take_pending(self.run)  # played first, if evaluating
         self.notify("on_start")
 
     def new_game(self, lane, observation, info):
-        game = Game(self.lanes.pipelines[lane], observation, info)
+        game = Episode(self.envs.pipelines[lane], observation, info)
         first_frame = self.run.dir / "preprocessed.png"
         if lane == 0 and game.frame.dtype == np.uint8 and not first_frame.exists():
             Image.fromarray(game.frame).save(first_frame)
@@ -147,21 +148,21 @@ class Loop:
         self.notify("on_episode_end", game)
         self.games[lane] = self.new_game(lane, step.observation, step.reset_info)
 
-    def learn_owed(self):
-        """The gradient steps owed so far; their losses go to every game in progress."""
-        if not self.owed:
+    def learn_pending(self):
+        """The pending gradient steps; their losses go to every game in progress."""
+        if not self.pending_steps:
             return
-        losses = self.agent.learn(self.owed)
-        self.owed = 0
-        self.credit(losses)
+        losses = self.agent.learn(self.pending_steps)
+        self.pending_steps = 0
+        self.add_losses(losses)
 
-    def settle(self):
+    def join_learner(self):
         """The learner thread's burst in flight joined, its losses given to the games in
         progress (before a checkpoint saves them, an evaluation plays, or the loop ends)."""
         self.agent.wait()
-        self.credit(self.agent.take_losses())
+        self.add_losses(self.agent.take_losses())
 
-    def credit(self, losses):
+    def add_losses(self, losses):
         check_losses(losses, f"at step {self.agent.step_count:,}, training step "
                              f"{self.agent.training_count:,}")
         for game in self.games:
@@ -185,17 +186,18 @@ class Loop:
                 **ended}
 
 
-def train(agent, lanes, config, run, *, steps=0, episodes=0, callbacks=None, stop=None,
+def train(agent, envs, config, run, *, steps=0, episodes=0, callbacks=None, stop=None,
           seed=None, saved_game=None, learn_reward=clipped_reward):
     """Train for `steps` more env steps or `episodes` more games (or until max_episodes).
-    `lanes` steps one env or several in parallel; every env step is one transition, counted by
-    the epsilon schedule, the learning rule and the checkpoint and evaluation schedules.
+    `envs` (a VectorEnv) steps one env or several in parallel; every env step is one transition,
+    counted by the epsilon schedule, the learning rule and the checkpoint and evaluation
+    schedules.
     `saved_game` is a checkpoint's game in progress: a single env goes on with it, so a stopped
     and resumed run equals an uninterrupted one. `callbacks` default to the core's standard
     ones without evaluations. The run's log and TensorBoard writer are closed however it
     ends (a training fault included). Returns a summary dict."""
     callbacks = callbacks_module.standard(config) if callbacks is None else callbacks
-    loop = Loop(agent, lanes, config, run, Budget(steps, episodes), callbacks,
+    loop = Loop(agent, envs, config, run, Budget(steps, episodes), callbacks,
                 stop or StopFlag(), learn_reward)
     try:
         return loop.play(seed, saved_game)

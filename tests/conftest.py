@@ -119,18 +119,18 @@ def tiny_config():
 
 
 def training_parts(config, run_dir, report=None):
-    """A real agent, real env lanes and a run folder for driving `training.train` directly,
+    """A real agent, real env envs and a run folder for driving `training.train` directly,
     built from `report`'s pieces (the core's by default)."""
     from keras_dqn import building
-    from keras_dqn.lanes import Lanes
+    from keras_dqn.vector_env import VectorEnv
     from keras_dqn.report import CORE
     from keras_dqn.run_folder import Run
     report = report or CORE
     run_dir.mkdir(parents=True, exist_ok=True)
-    lanes = Lanes(config, report.make_env)
-    agent = building.build_agent(report, config, lanes.pipeline, int(lanes.action_space.n),
-                                 lanes.observation_space)
-    return agent, lanes, Run(run_dir, tensorboard=config.tensorboard)
+    envs = VectorEnv(config, report.make_env)
+    agent = building.build_agent(report, config, envs.pipeline, int(envs.action_space.n),
+                                 envs.observation_space)
+    return agent, envs, Run(run_dir, tensorboard=config.tensorboard)
 
 
 def make_agent(config):

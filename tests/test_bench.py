@@ -177,14 +177,14 @@ def test_step_cost_times_acting_greedily(tmp_path):
     from keras_dqn.presets import preset
     from tests.conftest import training_parts
     config = preset("cartpole").replace(hidden_units=(8,), seed=0)
-    agent, lanes, _ = training_parts(config, tmp_path)
+    agent, envs, _ = training_parts(config, tmp_path)
     agent.epsilon = 1.0
     calls = []
     forward = agent.networks.predict
     agent.networks.predict = lambda state: calls.append(1) or forward(state)
-    lanes.pipeline.reset(lanes.env.reset(seed=0)[0])
-    bench_step_cost.act_seconds((agent, lanes.env, lanes.pipeline), times=40)
-    lanes.close()
+    envs.pipeline.reset(envs.env.reset(seed=0)[0])
+    bench_step_cost.act_seconds((agent, envs.env, envs.pipeline), times=40)
+    envs.close()
     assert len(calls) == 40
 
 

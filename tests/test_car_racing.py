@@ -165,11 +165,11 @@ def test_the_skip_penalty_marks_a_cut_corner_in_training_only():
 
 
 def test_a_learn_penalty_reaches_its_lane_through_a_vector_env():
-    """The batched infos of Gymnasium's vector envs (the 2 worker lanes batch them alike),
+    """The batched infos of Gymnasium's vector envs (the 2 worker envs batch them alike),
     read back per lane as the loop reads them: on a step, and on an episode's last step."""
     import gymnasium as gym
     from gymnasium.vector import AutoresetMode, SyncVectorEnv
-    from keras_dqn.lanes import _lane_info
+    from keras_dqn.vector_env import _lane_info
 
     class Marked(gym.Wrapper):  # lane 1 marks every step; CartPole ends soon on action 0
         def __init__(self, env, lane):
@@ -226,24 +226,24 @@ def test_the_replay_holds_the_increment_and_the_log_the_raw_score(tmp_path):
     config = CAR.replace(num_envs=1, seed=0, memory_size=2000, learn_start=2000, eval_every=0,
                          plot_every=0, tensorboard=False, checkpoint_every=10 ** 9,
                          skip_penalty=50.0)
-    agent, lanes, run = training_parts(config, tmp_path, REPORT)
+    agent, envs, run = training_parts(config, tmp_path, REPORT)
     raw, ends, penalties = [], [], []
-    stepped = lanes.step_wait
+    stepped = envs.step_wait
 
     def recorded():  # the env's own rewards, as the loop receives them
         if len(raw) in (40, 90):
-            car = lanes.env.unwrapped
+            car = envs.env.unwrapped
             car.road[max(visited_tiles(car)) + 10].road_visited = True
         steps = stepped()
         raw.append(steps[0].reward)
         ends.append(steps[0].ended)
         penalties.append(steps[0].info.get("learn_penalty", 0.0))
         return steps
-    lanes.step_wait = recorded
+    envs.step_wait = recorded
     try:
-        training.train(agent, lanes, config, run, steps=150, learn_reward=REPORT.learn_reward)
+        training.train(agent, envs, config, run, steps=150, learn_reward=REPORT.learn_reward)
     finally:
-        lanes.close()
+        envs.close()
     expected, episode = [], 0
     for reward, ended, penalty in zip(raw, ends, penalties):
         episode += 1

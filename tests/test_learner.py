@@ -32,11 +32,11 @@ class Losses(callbacks.Callback):
 
 def trained(tmp_path, name, steps=600, **changes):
     config = cartpole(**changes)
-    agent, lanes, run = training_parts(config, tmp_path / name)
+    agent, envs, run = training_parts(config, tmp_path / name)
     losses = Losses()
-    summary = training.train(agent, lanes, config, run, steps=steps, seed=config.seed,
+    summary = training.train(agent, envs, config, run, steps=steps, seed=config.seed,
                              callbacks=[*callbacks.standard(config), losses])
-    lanes.close()
+    envs.close()
     return agent, {**summary, "losses": losses.losses}
 
 
@@ -70,8 +70,8 @@ def test_the_thread_trains_the_same_gradient_steps_and_settles_at_the_end(tmp_pa
 
 def test_the_loop_joins_the_thread_when_it_ends_without_callbacks(tmp_path):
     config = cartpole(learner_thread=True)
-    agent, lanes, run = training_parts(config, tmp_path / "run")
-    training.train(agent, lanes, config, run, steps=300, callbacks=[])
+    agent, envs, run = training_parts(config, tmp_path / "run")
+    training.train(agent, envs, config, run, steps=300, callbacks=[])
     assert agent.learner.running is None and agent.training_count == (300 - 100) // 4 + 1
 
 
@@ -152,8 +152,8 @@ def test_a_periodic_checkpoint_gives_the_burst_in_flight_its_losses_first(tmp_pa
     from keras_dqn.callbacks import Checkpoints
     from keras_dqn.report import clipped_reward
     config = cartpole(learner_thread=True)
-    agent, lanes, run = training_parts(config, tmp_path / "run")
-    loop = training.Loop(agent, lanes, config, run, training.Budget(steps=1), [],
+    agent, envs, run = training_parts(config, tmp_path / "run")
+    loop = training.Loop(agent, envs, config, run, training.Budget(steps=1), [],
                          training.StopFlag(), clipped_reward)
     loop.begin(0, None)
     fill(agent)

@@ -130,13 +130,13 @@ def test_catch_from_pixels_learns_with_the_atari100k_algorithm(tmp_path):
     from keras_dqn.report import CORE, Report
     config = catch_config()
     report = Report("core", CORE.config_class, {}, make_catch)
-    agent, lanes, run = training_parts(config, tmp_path / "run", report)
+    agent, envs, run = training_parts(config, tmp_path / "run", report)
     networks = agent.networks
     assert agent.learner is not None  # the thread trains (a CPU run acts in NumPy)
     assert networks.config.dueling and networks.config.double_dqn
     assert any(layer.name.startswith("conv2d") for layer in networks.model.layers)
-    summary = training.train(agent, lanes, config, run, steps=config.max_steps, callbacks=[])
-    lanes.close()
+    summary = training.train(agent, envs, config, run, steps=config.max_steps, callbacks=[])
+    envs.close()
     assert int(networks.optimizer.iterations) == summary["training_count"] >= \
         config.max_steps - config.learn_start
     trained, random, start = catch_scores(agent, config)

@@ -17,10 +17,10 @@ class Stopped:
 
 def test_an_evaluation_that_finished_no_episode_reports_no_score(tmp_path):
     config = preset("cartpole").replace(hidden_units=(8,), seed=0)
-    agent, lanes, _ = training_parts(config, tmp_path)
-    env, pipeline = lanes.env, lanes.pipeline
+    agent, envs, _ = training_parts(config, tmp_path)
+    env, pipeline = envs.env, envs.pipeline
     result = evaluation.evaluate(agent, env, pipeline, episodes=5, stop=Stopped())
-    lanes.close()
+    envs.close()
     assert result["episodes"] == 0 and result["complete"] is False
     assert result["mean"] is None and result["std"] is None and result["scores"] == []
     line = evaluation.describe(result)
@@ -57,35 +57,35 @@ class StopAfterSteps:
 
 def test_a_stop_inside_the_last_game_of_a_frame_budget_is_not_a_whole_test(tmp_path):
     config = preset("cartpole").replace(hidden_units=(8,), seed=0)
-    agent, lanes, _ = training_parts(config, tmp_path)
+    agent, envs, _ = training_parts(config, tmp_path)
     # a budget of 2 frames: the first game runs past it (whole games), and the stop lands there
-    stop = StopAfterSteps(lanes.env, 3)
-    result = evaluation.evaluate(agent, lanes.env, lanes.pipeline, frames=2, stop=stop)
-    lanes.close()
+    stop = StopAfterSteps(envs.env, 3)
+    result = evaluation.evaluate(agent, envs.env, envs.pipeline, frames=2, stop=stop)
+    envs.close()
     assert result["episodes"] == 0 and result["complete"] is False
 
 
 @pytest.mark.parametrize("episodes, complete", [(1, True), (2, False)])
 def test_a_stop_on_the_last_step_keeps_the_finished_game(tmp_path, episodes, complete):
     config = preset("cartpole").replace(hidden_units=(8,), seed=0)
-    agent, lanes, _ = training_parts(config, tmp_path)
-    stop = StopAtGameOver(lanes.env)
-    result = evaluation.evaluate(agent, lanes.env, lanes.pipeline, episodes=episodes,
+    agent, envs, _ = training_parts(config, tmp_path)
+    stop = StopAtGameOver(envs.env)
+    result = evaluation.evaluate(agent, envs.env, envs.pipeline, episodes=episodes,
                                stop=stop)
-    lanes.close()
+    envs.close()
     assert stop.requested and result["episodes"] == 1 and result["complete"] is complete
 
 
 def test_eval_frames_count_resets_and_steps_as_the_thesis_does(tmp_path):
     """figure 5.43: frame_counter += 1 at each reset and at each env step; whole games."""
     config = preset("cartpole").replace(hidden_units=(8,), seed=0, epsilon_test=0.0)
-    agent, lanes, _ = training_parts(config, tmp_path)
-    env, pipeline = lanes.env, lanes.pipeline
+    agent, envs, _ = training_parts(config, tmp_path)
+    env, pipeline = envs.env, envs.pipeline
     lengths = evaluation.evaluate(agent, env, pipeline, episodes=3, seed=5)["scores"]
     # CartPole scores 1 a step: the first two games use lengths[0] + lengths[1] + 2 frames
     budget = int(lengths[0] + lengths[1]) + 2
     result = evaluation.evaluate(agent, env, pipeline, frames=budget, seed=5)
-    lanes.close()
+    envs.close()
     assert result["scores"] == lengths[:2] and result["complete"]
     assert result["requested_frames"] == budget
 
@@ -108,11 +108,11 @@ def game_run(tmp_path, **changes):
     config = preset("thesis").replace(seed=0, epsilon=1.0, epsilon_decay=0.0, memory_size=1000,
                                       learn_start=1000, eval_every=0, plot_every=0,
                                       tensorboard=False, checkpoint_every=10 ** 9, **changes)
-    agent, lanes, run = training_parts(config, tmp_path)
+    agent, envs, run = training_parts(config, tmp_path)
     try:
-        training.train(agent, lanes, config, run, steps=600)
+        training.train(agent, envs, config, run, steps=600)
     finally:
-        lanes.close()
+        envs.close()
     return agent.memory, [float(r["score"]) for r in csv.DictReader(open(tmp_path / "log.csv"))]
 
 
@@ -133,11 +133,11 @@ def test_n_step_returns_through_two_lanes_in_the_training_loop(tmp_path):
     config = preset("cartpole").replace(hidden_units=(8,), seed=0, num_envs=2, n_step=3,
                                         discount_factor=gamma, memory_size=400, learn_start=64,
                                         batch_size=16, tensorboard=False, plot_every=0)
-    agent, lanes, run = training_parts(config, tmp_path)
+    agent, envs, run = training_parts(config, tmp_path)
     try:
-        summary = training.train(agent, lanes, config, run, steps=300)
+        summary = training.train(agent, envs, config, run, steps=300)
     finally:
-        lanes.close()
+        envs.close()
     assert summary["training_count"] > 0
     states, actions, returns, next_states, terminals, discounts = agent.memory.sample(64)
     steps = np.round(np.log(discounts) / np.log(gamma)).astype(int)  # k rewards summed
@@ -189,12 +189,12 @@ def test_a_training_fault_still_writes_every_buffered_scalar(tmp_path):
     from keras_dqn.errors import TrainingError
     config = preset("cartpole").replace(hidden_units=(8,), seed=0, learn_start=300,
                                         learning_rate=1e30, tensorboard=True, plot_every=0)
-    agent, lanes, run = training_parts(config, tmp_path)
+    agent, envs, run = training_parts(config, tmp_path)
     try:
         with pytest.raises(TrainingError, match="non-finite loss"):
-            training.train(agent, lanes, config, run, steps=2000)
+            training.train(agent, envs, config, run, steps=2000)
     finally:
-        lanes.close()
+        envs.close()
     episodes = len(list(csv.DictReader(open(tmp_path / "log.csv"))))
     assert episodes > 5 and event_scalars(tmp_path).get("train/score") == episodes
     assert run.log_file.closed
@@ -229,13 +229,13 @@ def test_the_loop_calls_its_callbacks_in_the_thesis_order(tmp_path):
     the game just played), an end whose dict joins the summary."""
     config = preset("cartpole").replace(hidden_units=(8,), seed=0, learn_start=32,
                                         batch_size=8, tensorboard=False, plot_every=0)
-    agent, lanes, run = training_parts(config, tmp_path)
+    agent, envs, run = training_parts(config, tmp_path)
     recorder = Recorder()
     try:
-        summary = training.train(agent, lanes, config, run, steps=200,
+        summary = training.train(agent, envs, config, run, steps=200,
                                  callbacks=[callbacks.Checkpoints(), recorder])
     finally:
-        lanes.close()
+        envs.close()
     kinds = [event[0] for event in recorder.events]
     assert kinds[0] == "start" and kinds[-1] == "end" and kinds.count("step") == 200
     steps = [event[1] for event in recorder.events if event[0] == "step"]

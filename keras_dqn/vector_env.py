@@ -13,7 +13,7 @@ import numpy as np
 
 
 @dataclass
-class LaneStep:
+class EnvStep:
     observation: object  # the next state's observation, or a new episode's first one
     reward: float
     terminated: bool
@@ -48,7 +48,7 @@ def _worker_env(make_env, config, video=None):
     return _make(make_env, config, video)[0]
 
 
-class Lanes:
+class VectorEnv:
     """`config.num_envs` envs made by `make_env(config)` (a report's, module-level so that
     spawned workers can import it), each with its own frame pipeline. `video`, if given,
     records lane 0's games (`_make`)."""
@@ -105,7 +105,7 @@ class Lanes:
             if terminated[i] or truncated[i]:
                 final, reset_info = infos["final_obs"][i], info
                 info = _lane_info(infos.get("final_info", {}), i)
-            steps.append(LaneStep(observations[i], float(rewards[i]), bool(terminated[i]),
+            steps.append(EnvStep(observations[i], float(rewards[i]), bool(terminated[i]),
                                   bool(truncated[i]), info, final, reset_info))
         return steps
 
@@ -115,7 +115,7 @@ class Lanes:
         if terminated or truncated:
             final = observation
             observation, reset_info = self.env.reset()
-        return LaneStep(observation, float(reward), terminated, truncated, info, final,
+        return EnvStep(observation, float(reward), terminated, truncated, info, final,
                         reset_info)
 
     def drop_recording(self):

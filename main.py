@@ -17,7 +17,7 @@ import sys
 
 try:  # Ctrl-C while the imports run (seconds on a slow machine) is one line too
     from keras_dqn.evaluation import evaluate  # noqa: F401  (the thesis's names live here)
-    from keras_dqn.main import REPORTS, main  # noqa: F401
+    from keras_dqn.main import PLUGINS, main  # noqa: F401
     from keras_dqn.preprocessing import preprocess, shift  # noqa: F401
 except KeyboardInterrupt:
     if __name__ != "__main__":

@@ -97,7 +97,7 @@ sys.path.insert(0, sys.argv[1])
 import numpy as np
 from keras_dqn import building
 from keras_dqn.presets import preset
-from keras_dqn.report import CORE
+from keras_dqn.plugin import CORE
 from keras_dqn.preprocessing import FramePipeline
 config = preset("thesis").replace(seed=0)
 pipeline = FramePipeline(None, 4, (84, 84), np.uint8)

@@ -260,10 +260,10 @@ def main():
         for name in names:
             results[name].append(run_child("--child", name, env=VARIANTS[name][4]))
         print(f"round {round_ + 1} done", flush=True)
-    report(rates, results, args.rounds)
+    plugin(rates, results, args.rounds)
 
 
-def report(rates, results, rounds):
+def plugin(rates, results, rounds):
     rate = {k: statistics.median(r[k] for r in rates) for k in ("float32", "bfloat16")}
     print(f"\ndense 2048^2 matmul: {rate['float32']:.0f} GFLOP/s float32, "
           f"{rate['bfloat16']:.0f} GFLOP/s bfloat16 ({os.cpu_count()} CPUs; medians of {rounds})")

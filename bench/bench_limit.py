@@ -129,7 +129,7 @@ def build(name):
     from keras_dqn import car_racing
     from keras_dqn.network import DeepQNetwork
     config = preset_config(name).replace(seed=0)
-    if config.REPORT == "car_racing":
+    if config.PLUGIN == "car_racing":
         return DeepQNetwork(config.car_actions, config=config,
                             builders={"car_cnn": car_racing.car_cnn})
     if config.network == "mlp":

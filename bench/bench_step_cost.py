@@ -35,7 +35,7 @@ def train(run_dir, steps, load=None):
 def loaded(path):
     from keras_dqn import checkpoint
     from keras_dqn import building
-    from keras_dqn.report import CORE
+    from keras_dqn.plugin import CORE
     meta, config = checkpoint.inspect(path)
     env, pipeline = CORE.make_env(config)
     agent = building.build_agent(CORE, config, pipeline, int(env.action_space.n))

@@ -105,7 +105,7 @@ def play_test(argv):
     from keras_dqn import building, cli
     from keras_dqn import evaluation
     from keras_dqn.errors import UserError
-    from keras_dqn.car_racing.__main__ import REPORTS
+    from keras_dqn.car_racing.__main__ import PLUGINS
     from keras_dqn.car_racing.car_dqn import action_table
     from keras_dqn.car_racing.results import parse_args
     parser = argparse.ArgumentParser(description=__doc__,
@@ -120,11 +120,11 @@ def play_test(argv):
                         f"({mine.episodes})")
     args = parse_args(["--load", mine.load, "--episodes", str(mine.episodes)]
                       + (["--seed", str(mine.seed)] if mine.seed is not None else []))
-    report, config, meta = cli.resolve_config(args, REPORTS, "car_racing")
-    env, pipeline = report.make_env(config, for_eval=True)
+    plugin, config, meta = cli.resolve_config(args, PLUGINS, "car_racing")
+    env, pipeline = plugin.make_env(config, for_eval=True)
     env = LapRecord(env, mine.trace, action_table(config.car_actions))
     try:
-        agent = building.prepared_agent(args.load, report, config, meta, env, pipeline, training=False)
+        agent = building.prepared_agent(args.load, plugin, config, meta, env, pipeline, training=False)
         result = evaluation.evaluate(agent, env, pipeline, mine.episodes, seed=config.seed + 1)
     finally:
         env.close()

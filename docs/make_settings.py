@@ -8,9 +8,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from keras_dqn.car_racing import REPORT as CAR  # noqa: E402
+from keras_dqn.car_racing import PLUGIN as CAR  # noqa: E402
 from keras_dqn.overrides import _shown  # noqa: E402
-from keras_dqn.report import CORE  # noqa: E402
+from keras_dqn.plugin import CORE  # noqa: E402
 
 PAGE = ROOT / "docs" / "settings.md"
 HEAD = """# Settings
@@ -51,10 +51,10 @@ def table(config_class, only=None):
     return "\n".join(rows)
 
 
-def preset_lines(report):
-    defaults = report.config_class()
+def preset_lines(plugin):
+    defaults = plugin.config_class()
     lines = []
-    for name, config in report.presets.items():
+    for name, config in plugin.presets.items():
         changed = [f"{f.name}={_shown(getattr(config, f.name))}" for f in fields(config)
                    if getattr(config, f.name) != getattr(defaults, f.name)]
         lines.append(f"- `{name}`: " + (", ".join(f"`{c}`" for c in changed) or "the defaults"))

@@ -40,8 +40,8 @@ def observation_bounds(config, observation_space):
     return low, high
 
 
-def build_agent(report, config, pipeline, total_action, observation_space=None):
-    """The agent for these settings, with the report's network builders and exploration rule;
+def build_agent(plugin, config, pipeline, total_action, observation_space=None):
+    """The agent for these settings, with the plug-in's network builders and exploration rule;
     TensorFlow is imported here, quietly, and seeded."""
     tf = quiet_tensorflow()
     import keras
@@ -53,7 +53,7 @@ def build_agent(report, config, pipeline, total_action, observation_space=None):
     try:
         return Agent(total_action, input_dimension=pipeline.state_shape, config=config,
                      frame_dtype=pipeline.frame_dtype, observation_bounds=bounds,
-                     exploration=report.exploration, builders=report.networks)
+                     exploration=plugin.exploration, builders=plugin.networks)
     except UserError:  # the network's own refusal already says what to change
         raise
     except Exception as error:  # Keras refusing the layers these settings make, or memory
@@ -64,7 +64,7 @@ def build_agent(report, config, pipeline, total_action, observation_space=None):
                         f"memory_size") from None
 
 
-def prepared_agent(load, report, config, meta, env, pipeline, training=True):
+def prepared_agent(load, plugin, config, meta, env, pipeline, training=True):
     """The agent for `env`, with the checkpoint `load` restored into it when one is given
     (for training: with its replay memory, and its training step traced up front)."""
     total_action = int(env.action_space.n)
@@ -72,7 +72,7 @@ def prepared_agent(load, report, config, meta, env, pipeline, training=True):
         checkpoint.check_fits(load, meta, pipeline.state_shape, total_action, config.env_id)
     if training:
         check_memory(config, pipeline)
-    agent = build_agent(report, config, pipeline, total_action, env.observation_space)
+    agent = build_agent(plugin, config, pipeline, total_action, env.observation_space)
     if training:
         agent.networks.trace()
     if meta is not None:

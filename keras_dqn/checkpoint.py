@@ -25,7 +25,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from keras_dqn import report as reports_module
+from keras_dqn import plugin as plugin_module
 from keras_dqn.config import VERSION
 from keras_dqn.legacy import upgrade_settings
 from keras_dqn.errors import UserError
@@ -254,9 +254,9 @@ def _check_layers(path, model_config):
     walk(model_config)
 
 
-def inspect(path, reports=None):
+def inspect(path, plugins=None):
     """Verify a checkpoint file and return its metadata and settings (the Config of the
-    report they name, found in `reports` as `report.find` finds it). Every problem is a
+    plug-in they name, found in `plugins` as `plugin.find` finds it). Every problem is a
     UserError with a one-line message."""
     path = Path(path)
     if not path.exists():
@@ -270,14 +270,14 @@ def inspect(path, reports=None):
                       "use an earlier checkpoint or start a new run")
     try:
         with handle:
-            return _verified(path, handle, reports)
+            return _verified(path, handle, plugins)
     except UserError:
         raise
     except Exception as error:  # any damage inside the file (h5py: RuntimeError, KeyError, ...)
         _refuse(path, f"damaged checkpoint ({type(error).__name__}); use an earlier one")
 
 
-def _verified(path, handle, reports):
+def _verified(path, handle, plugins):
     if GROUP not in handle or "model_config" not in handle.attrs:
         _refuse(path, "not a checkpoint of this tool (no agent state in it)")
     group = handle[GROUP]
@@ -297,7 +297,7 @@ def _verified(path, handle, reports):
         _refuse(path, "checksum mismatch: the file is damaged or was edited; use an "
                       "earlier checkpoint")
     _check_counters(path, meta)
-    return meta, _settings(path, group.attrs["settings"], reports)
+    return meta, _settings(path, group.attrs["settings"], plugins)
 
 
 def _count(value):
@@ -333,14 +333,14 @@ def _check_counters(path, meta):
                           f"use an earlier checkpoint")
 
 
-def _settings(path, text, reports):
+def _settings(path, text, plugins):
     """The saved settings as the Config of the report they name (version 0.1's upgraded),
     validated as --set values are."""
     try:
-        text = upgrade_settings(text, lambda: {report.name: report.legacy_fields for report
-                                               in reports_module.all_reports(reports or {})})
+        text = upgrade_settings(text, lambda: {plugin.name: plugin.legacy_fields for plugin
+                                               in plugin_module.all_plugins(plugins or {})})
         name = json.loads(text)["report"]
-        return reports_module.find(name, reports or {}).config_class.from_json(text)
+        return plugin_module.find(name, plugins or {}).config_class.from_json(text)
     except UserError as error:
         _refuse(path, f"its stored settings are refused: {error}")
     except ImportError as error:  # the report's package, not the file

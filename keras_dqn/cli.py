@@ -1,7 +1,7 @@
-"""The command line: train, resume, evaluate and plot, for the core and any report handed in.
+"""The command line: train, resume, evaluate and plot, for the core and any plug-in handed in.
 
-`main(argv, reports)` is what `python main.py` and `python -m car_racing` run; `reports` maps a
-report's name to its `Report` (or to a function giving one, so a package is imported only when
+`main(argv, plugins)` is what `python main.py` and `python -m car_racing` run; `plugins` maps a
+plug-in's name to its `Plugin` (or to a function giving one, so a package is imported only when
 named). Every user mistake is one line on stderr and exit code 2; it is detected before
 TensorFlow is imported wherever possible.
 """
@@ -19,7 +19,7 @@ from keras_dqn import checkpoint
 from keras_dqn import environment
 from keras_dqn import evaluation
 from keras_dqn import plotting
-from keras_dqn import report as reports_module
+from keras_dqn import plugin as plugin_module
 from keras_dqn import training
 from keras_dqn import video
 from keras_dqn.config import VERSION
@@ -31,10 +31,10 @@ from keras_dqn.run_folder import Run, check_run_dir, run_dir_of, sole_writer, wr
 STOPPED = 130  # exit code of a test that a signal cut short: its figures are not a result
 
 
-def parse_args(argv, prog="main.py", epilog=None, reports=None, default_preset="thesis"):
+def parse_args(argv, prog="main.py", epilog=None, plugins=None, default_preset="thesis"):
     subcommands = (f"Subcommands: `{prog} plot RUN_DIR` redraws a run's plots; `{prog} sweep "
                    f"--help`: many configurations and seeds on Ray Tune.")
-    presets = reports_module.presets_help(reports or {}) if {"-h", "--help"} & set(argv) else ""
+    presets = plugin_module.presets_help(plugins or {}) if {"-h", "--help"} & set(argv) else ""
     parser = argparse.ArgumentParser(
         prog=prog, description="Deep Q-Network training on Gymnasium environments.",
         epilog=f"presets (--config NAME; --config NAME --show lists its settings):\n{presets}"
@@ -76,7 +76,7 @@ def parse_args(argv, prog="main.py", epilog=None, reports=None, default_preset="
     return args
 
 
-def resolve_config(args, reports, default_preset="thesis"):
+def resolve_config(args, plugins, default_preset="thesis"):
     """(report, config, checkpoint metadata or None) from the preset or the checkpoint, then
     --env, --seed and --set; a seed left unset is drawn here and recorded."""
     meta = None
@@ -84,10 +84,10 @@ def resolve_config(args, reports, default_preset="thesis"):
         if args.config:
             raise UserError("--config cannot be combined with --load: the checkpoint's settings "
                             "are used (change them with --set)")
-        meta, saved = checkpoint.inspect(args.load, reports)
-        report, config = reports_module.find(saved.REPORT, reports), saved
+        meta, saved = checkpoint.inspect(args.load, plugins)
+        plugin, config = plugin_module.find(saved.PLUGIN, plugins), saved
     else:
-        report, config = reports_module.find_preset(args.config or default_preset, reports)
+        plugin, config = plugin_module.find_preset(args.config or default_preset, plugins)
     if args.env is not None:
         config = config.replace(env_id=args.env)
     if args.seed is not None:
@@ -101,7 +101,7 @@ def resolve_config(args, reports, default_preset="thesis"):
                             f"computes; keep the checkpoint's value or start a new run")
     if config.seed is None:
         config = config.replace(seed=int.from_bytes(os.urandom(3), "little"))
-    return report, config.validate(), meta
+    return plugin, config.validate(), meta
 
 
 def check_video(args, config=None):
@@ -122,15 +122,15 @@ def print_note(config):
         print(note, flush=True)
 
 
-def evaluate_checkpoint(args, episodes, reports, default_preset="thesis"):
+def evaluate_checkpoint(args, episodes, plugins, default_preset="thesis"):
     """--load's checkpoint played for `episodes` test episodes: (result dict, config)."""
-    report, config, meta = resolve_config(args, reports, default_preset)
+    plugin, config, meta = resolve_config(args, plugins, default_preset)
     check_video(args)
     run_dir = writable_run_dir(config, args.run_dir, args.load) if args.video else None
     print_note(config)
-    env, pipeline = evaluation.evaluation_env(report, config, run_dir, args.video, prefix="test")
+    env, pipeline = evaluation.evaluation_env(plugin, config, run_dir, args.video, prefix="test")
     try:
-        agent = building.prepared_agent(args.load, report, config, meta, env, pipeline,
+        agent = building.prepared_agent(args.load, plugin, config, meta, env, pipeline,
                                         training=False)
         stop = training.StopFlag("stopping the test (nothing to save)").install()
         protocol = evaluation.protocol(config, env, episodes)
@@ -143,41 +143,41 @@ def evaluate_checkpoint(args, episodes, reports, default_preset="thesis"):
     return result, config
 
 
-def evaluate_command(args, reports, default_preset):
-    result, _ = evaluate_checkpoint(args, args.evaluate, reports, default_preset)
+def evaluate_command(args, plugins, default_preset):
+    result, _ = evaluate_checkpoint(args, args.evaluate, plugins, default_preset)
     print(evaluation.describe(result))
     if args.json:
         print(json.dumps(result))
     return 0 if result["complete"] else STOPPED
 
 
-def run(args, reports, default_preset="thesis"):
+def run(args, plugins, default_preset="thesis"):
     """Train (fresh or resumed) as the arguments say, then the final test when it is due."""
     if args.evaluate is not None:
-        return evaluate_command(args, reports, default_preset)
+        return evaluate_command(args, plugins, default_preset)
     if args.show:
-        return show_command(args, reports, default_preset)
+        return show_command(args, plugins, default_preset)
     named = args.run_dir or (args.load and Path(args.load).parent)
     if named and not args.run_dir and not Path(named).is_dir():
         named = None  # no such checkpoint: resolve_config says so, and no folder is made
     with contextlib.ExitStack() as held:
         if named:  # held before the checkpoint is read or the folder checked: no other writer
             held.enter_context(sole_writer(named))
-        report, config, meta = resolve_config(args, reports, default_preset)
+        plugin, config, meta = resolve_config(args, plugins, default_preset)
         check_video(args, config)
         print_note(config)
         run_dir = run_dir_of(config, args.run_dir, args.load)
         if not named:
             held.enter_context(sole_writer(run_dir))
         check_run_dir(run_dir, args.load)
-        return train_in(run_dir, args, report, config, meta)
+        return train_in(run_dir, args, plugin, config, meta)
 
 
-def train_in(run_dir, args, report, config, meta):
+def train_in(run_dir, args, plugin, config, meta):
     """The training run in `run_dir` (this process its one writer), then its final test."""
-    envs = VectorEnv(config, report.make_env, training_video(args, config, run_dir, meta))
+    envs = VectorEnv(config, plugin.make_env, training_video(args, config, run_dir, meta))
     try:
-        agent = building.prepared_agent(args.load, report, config, meta, envs, envs.pipeline)
+        agent = building.prepared_agent(args.load, plugin, config, meta, envs, envs.pipeline)
     except BaseException:  # a refusal (or Ctrl-C) before training: the env workers end too
         envs.close()
         raise
@@ -185,14 +185,14 @@ def train_in(run_dir, args, report, config, meta):
     print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
           f"{config.num_envs} env{'s' if config.num_envs > 1 else ''}, "
           f"{agent.networks.precision})", flush=True)
-    eval_env = (evaluation.evaluation_env(report, config, run_dir, args.video)
+    eval_env = (evaluation.evaluation_env(plugin, config, run_dir, args.video)
                 if config.eval_every else None)
     try:
-        plugins = run_callbacks(args, config, eval_env, report.plots, run_dir)
+        plugins = run_callbacks(args, config, eval_env, plugin.plots, run_dir)
         summary = training.train(
             agent, envs, config, Run(run_dir, meta, config.tensorboard), steps=args.steps,
-            episodes=args.episodes, callbacks=report.callbacks(config, plugins), stop=stop,
-            seed=config.seed + agent.step_count, learn_reward=report.learn_reward,
+            episodes=args.episodes, callbacks=plugin.callbacks(config, plugins), stop=stop,
+            seed=config.seed + agent.step_count, learn_reward=plugin.learn_reward,
             saved_game=checkpoint.read_episode(args.load, meta) if meta else None)
         if summary["checkpoint"] is None:  # the line above says why
             raise TrainingError(unsaved(run_dir, summary))
@@ -200,7 +200,7 @@ def train_in(run_dir, args, report, config, meta):
               f"{summary['episodes']} episodes)", flush=True)
         if evaluation.final_test_due(config, agent, summary):
             summary["final_eval"] = evaluation.final_test(
-                report, agent, config, run_dir, args.video, summary, stop)
+                plugin, agent, config, run_dir, args.video, summary, stop)
             summary["interrupted"] = stop.requested
     finally:
         envs.close()
@@ -241,12 +241,12 @@ def run_callbacks(args, config, eval_env, plots, run_dir):
     return found
 
 
-def show_command(args, reports, default_preset):
-    _, config, _ = resolve_config(args, reports, default_preset)
+def show_command(args, plugins, default_preset):
+    _, config, _ = resolve_config(args, plugins, default_preset)
     if args.seed is None and not args.load:
         config = config.replace(seed=None)  # not the seed a run would draw
     source = args.load or f"--config {args.config or default_preset}"
-    print(show(config, f"{source} ({config.REPORT} report)"))
+    print(show(config, f"{source} ({config.PLUGIN} report)"))
     return 0
 
 
@@ -304,10 +304,10 @@ def guarded(command, interrupted="stopped during start-up ({}); nothing was writ
             signal.signal(signal.SIGTERM, before)
 
 
-def main(argv=None, reports=None, prog="main.py", epilog=None, default_preset="thesis"):
+def main(argv=None, plugins=None, prog="main.py", epilog=None, default_preset="thesis"):
     argv = sys.argv[1:] if argv is None else argv
-    reports = reports or {}
+    plugins = plugins or {}
     if argv and argv[0] == "plot":
         return guarded(lambda: plot_command(argv[1:], prog), "plot stopped ({})")
-    return guarded(lambda: run(parse_args(argv, prog, epilog, reports, default_preset), reports,
+    return guarded(lambda: run(parse_args(argv, prog, epilog, plugins, default_preset), plugins,
                                default_preset))

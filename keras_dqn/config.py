@@ -34,7 +34,7 @@ def setting(default, what, *, kind=None, choices=None, minimum=None, above=None,
 class Config:
     """One run's settings. Steps are environment steps (agent decisions) unless a name says
     otherwise; `target_update_every` counts training steps, as the thesis does."""
-    REPORT: ClassVar[str] = "core"  # the report whose pieces build the run (see report.py)
+    PLUGIN: ClassVar[str] = "core"  # the plug-in whose pieces build the run (plugin.py)
 
     env_id: str = setting("MsPacmanDeterministic-v4", "thesis ENV_ID; an alias of ALE/MsPacman-v5")
     # --- network (DeepQNetwork)
@@ -184,14 +184,14 @@ class Config:
         return (self.frame_stack, *frame) if self.frame_stack > 1 else frame
 
     def to_json(self):
-        return json.dumps({"report": self.REPORT, **dataclasses.asdict(self)}, sort_keys=True)
+        return json.dumps({"report": self.PLUGIN, **dataclasses.asdict(self)}, sort_keys=True)
 
     @classmethod
     def from_json(cls, text):
         data = json.loads(text)
-        report = data.pop("report", "core")
-        if report != cls.REPORT:
-            raise UserError(f"settings of report {report!r}, not {cls.REPORT!r}")
+        plugin = data.pop("report", "core")
+        if plugin != cls.PLUGIN:
+            raise UserError(f"settings of report {plugin!r}, not {cls.PLUGIN!r}")
         known = {f.name: f for f in fields(cls)}
         unknown = sorted(set(data) - set(known))
         if unknown:

@@ -113,10 +113,10 @@ def _cap(env, ale):
     return ([f"a game capped at {frames:,} frames"] if frames else []) + sticky
 
 
-def evaluation_env(report, config, run_dir, record, prefix="eval"):
+def evaluation_env(plugin, config, run_dir, record, prefix="eval"):
     """The env tests and evaluations play, with every episode recorded to
     run_dir/videos/PREFIX-episode-K.mp4 when `record`."""
-    env, pipeline = report.make_env(config, render_mode="rgb_array" if record else None,
+    env, pipeline = plugin.make_env(config, render_mode="rgb_array" if record else None,
                                     for_eval=True)
     if record:
         env = video.EpisodeVideo(env, run_dir / "videos", prefix)
@@ -129,15 +129,15 @@ def final_test_due(config, agent, summary):
                 and (config.max_steps is None or agent.step_count >= config.max_steps))
 
 
-def final_test(report, agent, config, run_dir, record, summary, stop):
+def final_test(plugin, agent, config, run_dir, record, summary, stop):
     """Test for final_eval_episodes (with the best evaluation's weights when final_eval_best,
     the assignment's best_weights) and say whether the env is solved."""
     source, best = "the final weights", summary.get("best_path")
     if config.final_eval_best and best and Path(best).exists():
-        checkpoint.inspect(best, {report.name: report})  # complete and undamaged, or one line
+        checkpoint.inspect(best, {plugin.name: plugin})  # complete and undamaged, or one line
         agent.networks.set_weights(checkpoint.load_network(best).get_weights())
         source = f"the best weights ({Path(best).name})"
-    env, pipeline = evaluation_env(report, config, run_dir, record, prefix="final-test")
+    env, pipeline = evaluation_env(plugin, config, run_dir, record, prefix="final-test")
     try:
         words = protocol(config, env, config.final_eval_episodes)
         print(f"final test protocol: {words}", flush=True)

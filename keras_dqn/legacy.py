@@ -9,7 +9,7 @@ _LEGACY_UNSET = {"seed": -1, "crop_top": -1, "crop_bottom": -1, "gradient_steps"
                  "eval_episodes": 0, "eval_frames": 0, "max_steps": 0, "lr_decay_steps": 0}
 
 
-def upgrade_settings(text, report_fields=dict):
+def upgrade_settings(text, plugin_fields=dict):
     """A version-0.1 settings JSON as this version writes it: the report named, unset values
     None. `report_fields()` gives {report: {setting: its version-0.1 default}} for the settings
     that are a report package's now (`Report.legacy_fields`); it is called only for a core
@@ -22,9 +22,9 @@ def upgrade_settings(text, report_fields=dict):
             data[name] = None
     data["report"] = "car_racing" if data.pop("env_adapter", "gym") == "car_racing" else "core"
     if data["report"] == "core":
-        for report, defaults in report_fields().items():
+        for plugin, defaults in plugin_fields().items():
             for name, default in defaults.items():
                 if name in data and data.pop(name) != default:
-                    raise UserError(f"setting {name} is the {report} report's now; this core "
+                    raise UserError(f"setting {name} is the {plugin} report's now; this core "
                                     f"checkpoint changed it, so it cannot be resumed as it was")
     return json.dumps(data)

@@ -10,14 +10,14 @@ from keras_dqn.errors import Terminated, stop_on_sigterm
 # The report packages this command knows, by report name: each is imported only when its
 # preset is named (`--config car_racing`) or its checkpoint loaded, so the core never
 # imports a report and a report never imports this file.
-REPORT_PACKAGES = {"car_racing": "keras_dqn.car_racing"}
+PLUGIN_PACKAGES = {"car_racing": "keras_dqn.car_racing"}
 
 
 def _lazy(package):
-    return lambda: importlib.import_module(package).REPORT
+    return lambda: importlib.import_module(package).PLUGIN
 
 
-REPORTS = {name: _lazy(package) for name, package in REPORT_PACKAGES.items()}
+PLUGINS = {name: _lazy(package) for name, package in PLUGIN_PACKAGES.items()}
 
 
 def main(argv=None, prog="main.py"):
@@ -41,8 +41,8 @@ def _dispatch(argv, prog):
         return 130
     if argv[:1] == ["sweep"]:  # Ray Tune plays the trials, each `python -m keras_dqn ...`
         from keras_dqn import sweep
-        return sweep.main(argv[1:], REPORTS, "thesis", "keras_dqn", f"{prog} sweep")
-    return cli.main(argv, REPORTS, prog=prog)
+        return sweep.main(argv[1:], PLUGINS, "thesis", "keras_dqn", f"{prog} sweep")
+    return cli.main(argv, PLUGINS, prog=prog)
 
 
 def console():

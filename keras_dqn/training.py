@@ -12,7 +12,7 @@ from PIL import Image
 from keras_dqn import callbacks as callbacks_module
 from keras_dqn import resume
 from keras_dqn.errors import SecondInterrupt, check_losses
-from keras_dqn.report import clipped_reward
+from keras_dqn.plugin import clipped_reward
 
 
 class StopFlag:

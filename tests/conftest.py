@@ -118,17 +118,17 @@ def tiny_config():
                                       learn_start=8, seed=0)
 
 
-def training_parts(config, run_dir, report=None):
+def training_parts(config, run_dir, plugin=None):
     """A real agent, real env envs and a run folder for driving `training.train` directly,
     built from `report`'s pieces (the core's by default)."""
     from keras_dqn import building
     from keras_dqn.vector_env import VectorEnv
-    from keras_dqn.report import CORE
+    from keras_dqn.plugin import CORE
     from keras_dqn.run_folder import Run
-    report = report or CORE
+    plugin = plugin or CORE
     run_dir.mkdir(parents=True, exist_ok=True)
-    envs = VectorEnv(config, report.make_env)
-    agent = building.build_agent(report, config, envs.pipeline, int(envs.action_space.n),
+    envs = VectorEnv(config, plugin.make_env)
+    agent = building.build_agent(plugin, config, envs.pipeline, int(envs.action_space.n),
                                  envs.observation_space)
     return agent, envs, Run(run_dir, tensorboard=config.tensorboard)
 

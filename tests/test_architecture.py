@@ -15,7 +15,7 @@ FACADES = sorted({p.stem for p in ROOT.glob("*.py")} - {"setup"}) + [
     for p in sorted((ROOT / "car_racing").glob("*.py"))]
 # the names the package's modules had at the top level before version 0.3
 OLD_TOP_LEVEL = {p.stem for p in (ROOT / PACKAGE).glob("*.py")} | {"sweep", "car_racing"}
-REPORTS = [f"{PACKAGE}.car_racing"]
+PLUGINS = [f"{PACKAGE}.car_racing"]
 LONGEST = 50  # lines of a function, its docstring included
 
 
@@ -33,11 +33,11 @@ def package_modules():
     return names
 
 
-def is_report(name):
-    return any(name == r or name.startswith(r + ".") for r in REPORTS)
+def is_plugin(name):
+    return any(name == r or name.startswith(r + ".") for r in PLUGINS)
 
 
-CORE = [name for name in package_modules() if not is_report(name)]
+CORE = [name for name in package_modules() if not is_plugin(name)]
 
 
 def project_modules():
@@ -70,8 +70,8 @@ def test_the_package_is_found_whole():
 
 @pytest.mark.parametrize("name", CORE)
 def test_the_core_imports_no_report_package(name):
-    reports = {target for target in imports(name) if is_report(target)}
-    assert not reports, f"{name} imports {sorted(reports)}"
+    plugins = {target for target in imports(name) if is_plugin(target)}
+    assert not plugins, f"{name} imports {sorted(plugins)}"
 
 
 @pytest.mark.parametrize("name", package_modules())
@@ -130,11 +130,11 @@ def test_every_network_a_report_allows_has_a_builder():
     from dataclasses import fields
 
     from keras_dqn import q_network
-    from keras_dqn.car_racing import REPORT
-    from keras_dqn.report import CORE as CORE_REPORT
-    for report in (CORE_REPORT, REPORT):
-        choices = next(f for f in fields(report.config_class) if f.name == "network")
-        assert set(choices.metadata["choices"]) <= set(q_network.BUILDERS) | set(report.networks)
+    from keras_dqn.car_racing import PLUGIN
+    from keras_dqn.plugin import CORE as CORE_PLUGIN
+    for plugin in (CORE_PLUGIN, PLUGIN):
+        choices = next(f for f in fields(plugin.config_class) if f.name == "network")
+        assert set(choices.metadata["choices"]) <= set(q_network.BUILDERS) | set(plugin.networks)
 
 
 def test_report_packages_are_found_by_name_only_when_named():
@@ -142,7 +142,7 @@ def test_report_packages_are_found_by_name_only_when_named():
     import sys
     code = ("import sys; sys.path.insert(0, sys.argv[1]); import main; from keras_dqn import cli; "
             "assert 'keras_dqn.car_racing' not in sys.modules; "
-            "from keras_dqn.report import find_preset; find_preset('car_racing', main.REPORTS); "
+            "from keras_dqn.plugin import find_preset; find_preset('car_racing', main.PLUGINS); "
             "assert 'keras_dqn.car_racing' in sys.modules and 'tensorflow' not in sys.modules")
     result = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True,
                             text=True, timeout=120)

@@ -8,7 +8,7 @@ import pytest
 import subprocess
 import sys
 
-from keras_dqn.car_racing import REPORT
+from keras_dqn.car_racing import PLUGIN
 from keras_dqn.car_racing.car_dqn import (ALL_ACTIONS, SELECTED_ACTIONS, EarlyStop, SkipPenalty,
                                 gas_weights, learn_reward, make_car_env, visited_tiles)
 from keras_dqn.car_racing.processimage import BAR_ROWS, LUMA, grass_mask, processimage
@@ -95,7 +95,7 @@ def test_network_is_appendix_c():
     from keras_dqn.network import DeepQNetwork
     net = DeepQNetwork(5, learning_rate=CAR.learning_rate, input_dimension=(3, 96, 96),
                        batch_size=64, discount_factor=0.95, config=CAR,
-                       builders=REPORT.networks)
+                       builders=PLUGIN.networks)
     shapes = {layer.name: tuple(layer.output.shape[1:]) for layer in net.model.layers}
     assert shapes["conv1"] == (23, 23, 8) and shapes["pool1"] == (12, 12, 8)
     assert shapes["conv2"] == (10, 10, 16) and shapes["pool2"] == (5, 5, 16)
@@ -107,7 +107,7 @@ def test_network_is_appendix_c():
     for step, expected in ((0, 0.001), (200_000, 0.0007), (400_000, 0.00049)):
         assert float(schedule(step)) == pytest.approx(expected, rel=1e-5)
     dropout = DeepQNetwork(5, input_dimension=(3, 96, 96), config=CAR.replace(dropout=0.5),
-                           builders=REPORT.networks)
+                           builders=PLUGIN.networks)
     assert any(layer.__class__.__name__ == "Dropout" for layer in dropout.model.layers)
 
 
@@ -226,7 +226,7 @@ def test_the_replay_holds_the_increment_and_the_log_the_raw_score(tmp_path):
     config = CAR.replace(num_envs=1, seed=0, memory_size=2000, learn_start=2000, eval_every=0,
                          plot_every=0, tensorboard=False, checkpoint_every=10 ** 9,
                          skip_penalty=50.0)
-    agent, envs, run = training_parts(config, tmp_path, REPORT)
+    agent, envs, run = training_parts(config, tmp_path, PLUGIN)
     raw, ends, penalties = [], [], []
     stepped = envs.step_wait
 
@@ -241,7 +241,7 @@ def test_the_replay_holds_the_increment_and_the_log_the_raw_score(tmp_path):
         return steps
     envs.step_wait = recorded
     try:
-        training.train(agent, envs, config, run, steps=150, learn_reward=REPORT.learn_reward)
+        training.train(agent, envs, config, run, steps=150, learn_reward=PLUGIN.learn_reward)
     finally:
         envs.close()
     expected, episode = [], 0
@@ -292,7 +292,7 @@ def test_a_checkpoint_from_before_the_mask_setting_loads_with_the_bar_black(car_
         assert settings.pop("mask") == "score"  # the preset's
         group.attrs["settings"] = json.dumps(settings)
         group.attrs["crc32"] = checkpoint._checksum(handle)
-    _, loaded = checkpoint.inspect(path, {REPORT.name: REPORT})
+    _, loaded = checkpoint.inspect(path, {PLUGIN.name: PLUGIN})
     assert loaded.mask == "bar" and loaded.memory_size == 2000  # the rest as the run saved it
 
 

@@ -230,14 +230,14 @@ def test_a_refused_start_leaves_no_run_folder(tmp_path):
 
 def test_a_network_keras_refuses_is_one_line_naming_the_settings():
     from keras_dqn import building
-    from keras_dqn.car_racing import REPORT
+    from keras_dqn.car_racing import PLUGIN
     from keras_dqn.car_racing.settings import PRESET
     from keras_dqn.errors import UserError
     from keras_dqn.preprocessing import FramePipeline
     too_small = FramePipeline(None, 3, (20, 20), "uint8")  # car_cnn's pools need 96x96
     with pytest.raises(UserError, match=r"network=car_cnn cannot be built for states "
                                         r"\(3, 20, 20\).*check network"):
-        building.build_agent(REPORT, PRESET.replace(seed=0), too_small, 5)
+        building.build_agent(PLUGIN, PRESET.replace(seed=0), too_small, 5)
 
 
 def test_learning_starts_once_the_memory_is_full_when_learn_start_equals_its_size(tmp_path):

@@ -150,7 +150,7 @@ def test_a_non_finite_loss_in_the_thread_is_raised_before_a_checkpoint_saves(tmp
 
 def test_a_periodic_checkpoint_gives_the_burst_in_flight_its_losses_first(tmp_path):
     from keras_dqn.callbacks import Checkpoints
-    from keras_dqn.report import clipped_reward
+    from keras_dqn.plugin import clipped_reward
     config = cartpole(learner_thread=True)
     agent, envs, run = training_parts(config, tmp_path / "run")
     loop = training.Loop(agent, envs, config, run, training.Budget(steps=1), [],

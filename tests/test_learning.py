@@ -127,10 +127,10 @@ def test_catch_from_pixels_learns_with_the_atari100k_algorithm(tmp_path):
     sample the next sample's frames -0.56; the thread's join not telling the actor (it acts
     on the first weights it copied) -0.50."""
     from keras_dqn import training
-    from keras_dqn.report import CORE, Report
+    from keras_dqn.plugin import CORE, Plugin
     config = catch_config()
-    report = Report("core", CORE.config_class, {}, make_catch)
-    agent, envs, run = training_parts(config, tmp_path / "run", report)
+    plugin = Plugin("core", CORE.config_class, {}, make_catch)
+    agent, envs, run = training_parts(config, tmp_path / "run", plugin)
     networks = agent.networks
     assert agent.learner is not None  # the thread trains (a CPU run acts in NumPy)
     assert networks.config.dueling and networks.config.double_dqn

@@ -209,13 +209,13 @@ def test_the_fused_optimizer_update_equals_keras_own():
             assert a == pytest.approx(b, abs=1e-6)
 
 
-@pytest.mark.parametrize("report", ["thesis", "car_racing_fast"])
-def test_the_layers_before_the_first_conv_in_xla_train_as_keras_runs_them(report):
+@pytest.mark.parametrize("preset_name", ["thesis", "car_racing_fast"])
+def test_the_layers_before_the_first_conv_in_xla_train_as_keras_runs_them(preset_name):
     """The learner's split model (the transpose and scaling as one XLA kernel, the rest as it
     is) takes the same steps as the whole Keras model, Double DQN's next-state passes too."""
     from keras_dqn.network import split_at_first_conv
     rng = np.random.default_rng(0)
-    if report == "thesis":
+    if preset_name == "thesis":
         config, shape, builders = preset("thesis").replace(double_dqn=True), (4, 84, 84), None
     else:
         from keras_dqn import car_racing

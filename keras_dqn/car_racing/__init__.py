@@ -1,10 +1,10 @@
 """Report 003: a DQN that drives CarRacing from pixels, built on the core.
 
-`REPORT` is what this package hands the core's command line: its settings class and preset,
+`PLUGIN` is what this package hands the core's command line: its settings class and preset,
 its env, network, exploration rule, reward increment, callbacks and plots. No TensorFlow is
 imported here (the network module imports it when a network is built).
 """
-from keras_dqn.report import Report
+from keras_dqn.plugin import Plugin
 
 from keras_dqn.car_racing import best, car_dqn, settings
 
@@ -19,7 +19,7 @@ def training_figure(run_dir):
     return draw(run_dir)
 
 
-REPORT = Report(
+PLUGIN = Plugin(
     name="car_racing", config_class=settings.CarConfig, presets=settings.PRESETS,
     notes=settings.NOTES, legacy_fields=settings.LEGACY_0_1_DEFAULTS,
     make_env=car_dqn.make_car_env, networks={"car_cnn": car_cnn},

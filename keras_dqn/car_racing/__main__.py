@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from keras_dqn import cli
-from keras_dqn.car_racing import REPORT
+from keras_dqn.car_racing import PLUGIN
 from keras_dqn.car_racing.plot import compare_figure, training_figure
 from keras_dqn.car_racing.results import results
 from keras_dqn.errors import UserError
@@ -20,7 +20,7 @@ from keras_dqn.errors import UserError
 USAGE = __doc__.split("\n\n", 1)[1].rstrip()
 
 
-REPORTS = {REPORT.name: REPORT}
+PLUGINS = {PLUGIN.name: PLUGIN}
 
 
 def plot(argv, prog="python -m car_racing"):
@@ -52,14 +52,14 @@ def plot(argv, prog="python -m car_racing"):
 
 def main(argv, prog="python -m keras_dqn.car_racing"):
     if argv[:1] == ["results"]:
-        return cli.guarded(lambda: results(argv[1:], REPORTS, prog))
+        return cli.guarded(lambda: results(argv[1:], PLUGINS, prog))
     if argv[:1] == ["plot"]:
         return cli.guarded(lambda: plot(argv[1:], prog))
     if argv[:1] == ["sweep"]:
         from keras_dqn import sweep
-        return sweep.main(argv[1:], REPORTS, "car_racing", "keras_dqn.car_racing",
+        return sweep.main(argv[1:], PLUGINS, "car_racing", "keras_dqn.car_racing",
                           f"{prog} sweep")
-    return cli.main(argv, REPORTS, prog=prog, epilog=USAGE.replace("python -m car_racing", prog),
+    return cli.main(argv, PLUGINS, prog=prog, epilog=USAGE.replace("python -m car_racing", prog),
                     default_preset="car_racing")
 
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from keras_dqn.environment import ActionRepeat
 from keras_dqn.preprocessing import FramePipeline
-from keras_dqn.report import clipped_reward
+from keras_dqn.plugin import clipped_reward
 
 from keras_dqn.car_racing.processimage import processimage
 

@@ -45,11 +45,11 @@ def parse_args(argv, prog="python -m car_racing"):
     return args
 
 
-def results(argv, reports, prog="python -m car_racing"):
-    """The test of --load's checkpoint; `reports` are the reports its settings may name."""
+def results(argv, plugins, prog="python -m car_racing"):
+    """The test of --load's checkpoint; `plugins` are the plug-ins its settings may name."""
     args = parse_args(argv, prog)
     out = Path(args.out) if args.out else Path(args.load).parent
-    result, config = cli.evaluate_checkpoint(args, args.episodes, reports, "car_racing")
+    result, config = cli.evaluate_checkpoint(args, args.episodes, plugins, "car_racing")
     if not result["complete"]:  # a part of the test is not the test: nothing is written
         print(describe(result) + f"; nothing written to {out}")
         if args.json:

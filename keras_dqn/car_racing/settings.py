@@ -11,7 +11,7 @@ CAR_FRAME = 96  # CarRacing's state_pixels, fed as they are
 
 @dataclass(frozen=True)
 class CarConfig(Config):
-    REPORT: ClassVar[str] = "car_racing"
+    PLUGIN: ClassVar[str] = "car_racing"
 
     env_id: str = setting("CarRacing-v3",
         what="a CarRacing id (the continuous env behind the action table)")

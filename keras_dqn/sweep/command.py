@@ -193,7 +193,7 @@ def sweep_lock(sweep_dir, fresh):
         handle.close()
 
 
-def command(argv, reports, default_preset="thesis", module="keras_dqn", prog="main.py sweep"):
+def command(argv, plugins, default_preset="thesis", module="keras_dqn", prog="main.py sweep"):
     """`main.py sweep ...`: plan the trials (or read them back with --resume), play the
     unfinished ones on Ray Tune, then print and write the summary. Exit 0 when every trial
     finished, 1 when one did not, 130 when interrupted. Each trial is `python -m MODULE`;
@@ -205,7 +205,7 @@ def command(argv, reports, default_preset="thesis", module="keras_dqn", prog="ma
     fresh = not args.resume
     if fresh:
         cpus = args.cpus_per_trial or 1
-        state = plan(args, reports, default_preset, module, max(1, cores() // cpus))
+        state = plan(args, plugins, default_preset, module, max(1, cores() // cpus))
         import_ray()  # refused before the folder is made
         sweep_dir = new_sweep_dir(args, state["preset"])
     else:
@@ -256,9 +256,9 @@ def finish(sweep_dir, state, prog, interrupted):
     return 130 if interrupted else 1
 
 
-def main(argv, reports, default_preset, module, prog):
+def main(argv, plugins, default_preset, module, prog):
     """`PROG ARGV` as `main.py sweep` and `python -m car_racing sweep` dispatch it: a user
     mistake one line and exit 2, as every command here."""
     from keras_dqn import cli
-    return cli.guarded(lambda: command(argv, reports, default_preset, module, prog),
+    return cli.guarded(lambda: command(argv, plugins, default_preset, module, prog),
                        "sweep stopped during start-up ({})")

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from keras_dqn import environment
-from keras_dqn import report as reports_module
+from keras_dqn import plugin as plugin_module
 from keras_dqn.overrides import apply_overrides, unknown_setting
 from keras_dqn.errors import UserError
 
@@ -158,7 +158,7 @@ def check_trial(base, sets, seed, name):
     return config
 
 
-def check_envs(report, configs, at_once):
+def check_envs(plugin, configs, at_once):
     """Each distinct env the trials make is made once here, so what a run refuses about it
     (no discrete actions, a setting for another kind of env, no bounds to normalise by) is
     refused now; the replay memories of the trials that run at once must fit in memory."""
@@ -170,7 +170,7 @@ def check_envs(report, configs, at_once):
         if key in seen:
             continue
         seen.add(key)
-        env, pipeline = report.make_env(config)
+        env, pipeline = plugin.make_env(config)
         try:
             building.observation_bounds(config, env.observation_space)
             largest = max(largest, replay_memory.replay_bytes(config, pipeline))
@@ -183,11 +183,11 @@ def check_envs(report, configs, at_once):
                         f"at once) or lower memory_size")
 
 
-def plan(args, reports, default_preset, module, at_once):
+def plan(args, plugins, default_preset, module, at_once):
     """The sweep's state (sweep.json): every trial's folder name and arguments, all checked.
     `at_once`: how many trials may run at the same time on this machine."""
     preset_name = args.config or default_preset
-    report, base = reports_module.find_preset(preset_name, reports)
+    plugin, base = plugin_module.find_preset(preset_name, plugins)
     if args.env is not None:
         base = base.replace(env_id=args.env)
     axes = parse_grid(args.grid, base)
@@ -210,7 +210,7 @@ def plan(args, reports, default_preset, module, at_once):
             argv += ["--env", args.env] if args.env is not None else []
             argv += ["--set", *sets] if sets else []
             trials.append({"name": name, "configuration": index, "seed": seed, "argv": argv})
-    check_envs(report, configs, min(at_once, len(trials)))
+    check_envs(plugin, configs, min(at_once, len(trials)))
     return {"format": FORMAT, "module": module, "preset": preset_name, "env": args.env,
             "set": args.set, "steps": args.steps, "grid": args.grid, "samples": args.samples,
             "seeds": seeds, "cpus_per_trial": args.cpus_per_trial or 1,

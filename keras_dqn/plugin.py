@@ -1,9 +1,10 @@
-"""What a report package hands the core: `Report`, and the core's own (`CORE`: the thesis and
-the classic-control presets on any Gymnasium env).
+"""What a plug-in hands the core: `Plugin`, and the core's own (`CORE`: the thesis and the
+classic-control presets on any Gymnasium env).
 
-A report package (`car_racing`) builds its pieces and gives them to the command line as one
-`Report`; the core never imports a report package. A checkpoint's settings name their report,
-so `--load` finds the pieces again. Nothing here imports TensorFlow.
+A plug-in is a package that reproduces one report on the core (`car_racing`, report 003): it
+builds its pieces and gives them to the command line as one `Plugin`; the core never imports
+a plug-in. A checkpoint's settings name their plug-in (under the key `report`, as checkpoints
+always have), so `--load` finds the pieces again. Nothing here imports TensorFlow.
 """
 import difflib
 from dataclasses import dataclass, field
@@ -33,7 +34,7 @@ def standard_callbacks(config, callbacks):
 
 
 @dataclass(frozen=True)
-class Report:
+class Plugin:
     name: str
     config_class: type
     presets: dict
@@ -58,43 +59,43 @@ class Report:
     legacy_fields: dict = field(default_factory=dict)
 
 
-CORE = Report("core", config.Config, presets.PRESETS, environment.make_gym_env,
+CORE = Plugin("core", config.Config, presets.PRESETS, environment.make_gym_env,
               notes=presets.PRESET_NOTES)
 
 
-def find(name, reports):
-    """The report named `name` from `reports` (name -> Report, or a function giving one, so
+def find(name, plugins):
+    """The plug-in named `name` from `plugins` (name -> Plugin, or a function giving one, so
     a package is imported only when named)."""
     if name == CORE.name:
         return CORE
-    if name not in reports:
+    if name not in plugins:
         raise UserError(f"settings of report {name!r}, which this command does not know; "
-                        f"known: {', '.join([CORE.name, *reports])}")
-    entry = reports[name]
-    return entry if isinstance(entry, Report) else entry()
+                        f"known: {', '.join([CORE.name, *plugins])}")
+    entry = plugins[name]
+    return entry if isinstance(entry, Plugin) else entry()
 
 
-def all_reports(reports):
-    return [CORE, *(find(key, reports) for key in reports)]
+def all_plugins(plugins):
+    return [CORE, *(find(key, plugins) for key in plugins)]
 
 
-def presets_help(reports):
-    """The --help lines: every preset of the core and of `reports`, one line each."""
-    found = [(name, report) for report in all_reports(reports) for name in report.presets]
+def presets_help(plugins):
+    """The --help lines: every preset of the core and of `plugins`, one line each."""
+    found = [(name, plugin) for plugin in all_plugins(plugins) for name in plugin.presets]
     width = max(len(name) for name, _ in found)
-    return "\n".join(f"  {name:<{width}}  {report.notes.get(name, '')}".rstrip()
-                     for name, report in found)
+    return "\n".join(f"  {name:<{width}}  {plugin.notes.get(name, '')}".rstrip()
+                     for name, plugin in found)
 
 
-def find_preset(name, reports):
+def find_preset(name, plugins):
     """(report, preset config) for `--config name`: the core's presets, then the reports'."""
     if name in CORE.presets:
         return CORE, CORE.presets[name]
-    found = [find(key, reports) for key in reports]
-    for report in found:
-        if name in report.presets:
-            return report, report.presets[name]
-    known = [*CORE.presets, *(p for report in found for p in report.presets)]
+    found = [find(key, plugins) for key in plugins]
+    for plugin in found:
+        if name in plugin.presets:
+            return plugin, plugin.presets[name]
+    known = [*CORE.presets, *(p for plugin in found for p in plugin.presets)]
     close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
     hint = f"did you mean {close[0]}? " if close else ""
     raise UserError(f"--config {name}: unknown preset; {hint}choose one of {', '.join(known)}")

@@ -3,12 +3,31 @@ once the settings are known good, the Q-network built with the plug-in's builder
 exploration rule, and a checkpoint restored into it for a resume or a test."""
 import logging
 import os
+import platform
 
 import numpy as np
 
 from keras_dqn import checkpoint
 from keras_dqn.errors import UserError
 from keras_dqn.replay_memory import check_memory
+
+
+# the core's networks whose training oneDNN speeds up; the NumPy actor acts for them, so
+# oneDNN's slow batch-1 forward pass is never run (docs/speed.md, "CPU kernels")
+ONEDNN_NETWORKS = ("thesis_cnn",)
+
+
+def choose_cpu_kernels(setting, convolutional):
+    """Set TF_ENABLE_ONEDNN_OPTS for the TensorFlow import to come. auto: oneDNN's kernels for
+    a `convolutional` network on x86, where TensorFlow leaves them off on CPUs without
+    AVX-512 (they train the CNNs faster there, the MLPs no faster: issue 40); the user's
+    environment and TensorFlow's own choice are kept otherwise."""
+    if setting == "auto":
+        x86 = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
+        if x86 and convolutional:
+            os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "1")
+        return
+    os.environ["TF_ENABLE_ONEDNN_OPTS"] = "1" if setting == "onednn" else "0"
 
 
 def quiet_tensorflow():
@@ -43,6 +62,8 @@ def observation_bounds(config, observation_space):
 def build_agent(plugin, config, pipeline, total_action, observation_space=None):
     """The agent for these settings, with the plug-in's network builders and exploration rule;
     TensorFlow is imported here, quietly, and seeded."""
+    choose_cpu_kernels(config.cpu_kernels,
+                       config.network in (*ONEDNN_NETWORKS, *plugin.onednn_networks))
     tf = quiet_tensorflow()
     import keras
     from keras_dqn.agent import Agent  # imports TensorFlow: only once the settings are known good

@@ -212,7 +212,8 @@ def _write_h5(tmp, agent, state, with_replay, episode, save_id):
             "input_dimension": list(agent.input_dimension), "total_action": agent.total_action,
             "frame_dtype": agent.memory.frame_dtype.name, "step_count": agent.step_count,
             "training_count": agent.training_count, "epsilon": agent.epsilon,
-            "save_id": save_id, "replay_saved": bool(with_replay), **state,
+            "save_id": save_id, "replay_saved": bool(with_replay),
+            "precision": networks.precision, "cpu_kernels": networks.cpu_kernels, **state,
         }
         group.attrs["meta"] = json.dumps(meta)
         group.attrs["settings"] = agent.config.to_json()

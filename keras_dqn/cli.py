@@ -184,7 +184,7 @@ def train_in(run_dir, args, plugin, config, meta):
     stop = training.StopFlag().install()
     print(f"run folder: {run_dir}  (env {config.env_id}, seed {config.seed}, "
           f"{config.num_envs} env{'s' if config.num_envs > 1 else ''}, "
-          f"{agent.networks.precision})", flush=True)
+          f"{agent.networks.precision}, {agent.networks.cpu_kernels} CPU kernels)", flush=True)
     eval_env = (evaluation.evaluation_env(plugin, config, run_dir, args.video)
                 if config.eval_every else None)
     try:

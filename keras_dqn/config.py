@@ -86,6 +86,10 @@ class Config:
     precision: str = setting("float32", choices=("float32", "mixed_bfloat16", "auto"),
         what="float32 | mixed_bfloat16 | auto: bfloat16 where the CPU (AMX, AVX512-BF16) or GPU "
              "has it")
+    cpu_kernels: str = setting("auto", choices=("auto", "onednn", "eigen"),
+        what="TensorFlow's CPU kernels, chosen before it is imported: onednn | eigen (its default "
+             "on CPUs without AVX-512) | auto: onednn for the CNNs on x86 (faster there), "
+             "TensorFlow's own choice for MLPs, elsewhere, or where TF_ENABLE_ONEDNN_OPTS is set")
     jit_compile: bool = setting(False,
         what="XLA for the training burst (faster for MLPs, slower for CNNs)")
     l2_regularization: float = setting(0.0, minimum=0,

@@ -18,7 +18,7 @@ from keras_dqn.batch import FIELD_DTYPES, Batch
 from keras_dqn.config import Config
 from keras_dqn.errors import UserError
 from keras_dqn.numpy_policy import NumpyPolicy, single_threaded_blas
-from keras_dqn.precision import compute_precision
+from keras_dqn.precision import compute_precision, cpu_kernels
 from keras_dqn.q_network import build_q_network
 
 
@@ -73,6 +73,7 @@ class DeepQNetwork:
         self.target_is_online = (config.target_network and config.target_update_every == 1
                                  and config.target_update_unit == "training_steps")
         self.precision = compute_precision(config.precision)
+        self.cpu_kernels = cpu_kernels()
         keras.mixed_precision.set_global_policy(self.precision)
         self.model = self.build_network()
         self.target_model = self.build_network()

@@ -57,6 +57,9 @@ class Plugin:
     # settings version 0.1 wrote into every checkpoint that are this report's now, with their
     # defaults then (legacy.py: a core checkpoint of 0.1 must have left them so)
     legacy_fields: dict = field(default_factory=dict)
+    # its networks (by name) that the NumPy actor acts for and oneDNN trains faster:
+    # cpu_kernels=auto turns oneDNN on for them (building.choose_cpu_kernels)
+    onednn_networks: tuple = ()
 
 
 CORE = Plugin("core", config.Config, presets.PRESETS, environment.make_gym_env,

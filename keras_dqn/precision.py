@@ -1,4 +1,7 @@
-"""precision=auto: the float format the learner computes in, from what the hardware offers."""
+"""precision=auto: the float format the learner computes in, from what the hardware offers;
+and the CPU kernels TensorFlow runs with (building.choose_cpu_kernels chooses them)."""
+import os
+
 import tensorflow as tf
 
 
@@ -26,3 +29,13 @@ def cpu_flags():
     except OSError:
         return set()
     return set(lines[0].split(":", 1)[1].split()) if lines else set()
+
+
+def cpu_kernels():
+    """The CPU kernels TensorFlow runs with: onednn or eigen (read from TensorFlow where it
+    says, else from TF_ENABLE_ONEDNN_OPTS), as a checkpoint and the run's first lines record."""
+    try:
+        from tensorflow.python.util import _pywrap_util_port
+        return "onednn" if _pywrap_util_port.IsMklEnabled() else "eigen"
+    except (ImportError, AttributeError):
+        return "onednn" if os.environ.get("TF_ENABLE_ONEDNN_OPTS") == "1" else "eigen"

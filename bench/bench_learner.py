@@ -138,9 +138,11 @@ def warmed(name):
     import numpy as np
 
     from keras_dqn.batch import Batch
-    from keras_dqn.cli import quiet_tensorflow
-    quiet_tensorflow()
+    from keras_dqn import building
     network_name, precision, fused, double, _ = VARIANTS[name]
+    # the kernels a run gets (cpu_kernels=auto), unless the variant's environment names them
+    building.choose_cpu_kernels("auto", network_name != "mlp")
+    building.quiet_tensorflow()
     net = build(network_name, precision, fused, double)
     rng = np.random.default_rng(0)
     size = net.config.batch_size

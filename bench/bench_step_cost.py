@@ -70,8 +70,9 @@ def act_seconds(subject, times=1000):
 
 def timed(early, late, rounds, late_first):
     """{path: {"learn": s, "act": s}} medians, both acting greedily (epsilon 0)."""
-    from keras_dqn.cli import quiet_tensorflow
-    quiet_tensorflow()
+    from keras_dqn import building
+    building.choose_cpu_kernels("auto", True)  # the kernels a CNN run gets (cpu_kernels=auto)
+    building.quiet_tensorflow()
     first, second = (late, early) if late_first else (early, late)
     subjects = {first: loaded(first)}
     subjects[second] = loaded(second)

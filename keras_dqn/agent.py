@@ -23,7 +23,7 @@ class Agent:
         """The thesis's arguments, each defaulting to `config`'s value (the thesis's
         constants when no config is given). `exploration(config, total_action)` gives the
         probabilities of the random actions (None: uniform); `builders` are network builders
-        beyond the core's (a report's)."""
+        beyond the core's (a plug-in's)."""
         self.config = config = (config or Config()).given(
             learning_rate=learning_rate, batch_size=batch_size, discount_factor=discount_factor,
             memory_size=memory_size, epsilon=epsilon, epsilon_decay=epsilon_decay)
@@ -154,7 +154,7 @@ class Agent:
             parts = self.memory.sample(count)
         shifts = (draw_shifts(self.rng, count, config.augment_pad) if config.augment == "shift"
                   else None)
-        return Batch.of(parts, config.discount_factor, shifts, weights)
+        return Batch.of(parts, config.discount_factor, shifts=shifts, weights=weights)
 
     def priority_beta(self):
         """replay=prioritized's importance-sampling exponent: priority_beta rising linearly
@@ -198,8 +198,8 @@ class Agent:
             self.networks.reset_last_layers(self.config.reset_layers, seed)
 
     def wait(self):
-        """Join the learner thread's burst in flight, if any: the networks are then settled
-        (to save, evaluate or sync them)."""
+        """Join the learner thread's burst in flight, if any: the networks then hold its
+        updates (to save, evaluate or sync them)."""
         if self.learner is not None:
             self.learner.wait()
             if self.prioritized:

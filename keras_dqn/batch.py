@@ -17,20 +17,17 @@ class Batch(NamedTuple):
     weights: np.ndarray  # (B,) float32: replay=prioritized's importance-sampling weights
 
     @classmethod
-    def of(cls, parts, gamma, shifts=None, weights=None):
-        """A Batch from the replay's (s, a, r, s', terminal[, discount]) arrays (or a longer
-        tuple in the fields' order), each field left out filled with its neutral value: the
-        one-step discount gamma, no shift, weight 1."""
-        parts = list(parts)
-        count = len(parts[1])
-        defaults = [np.full(count, gamma, np.float32), np.zeros((count, 4), np.int32),
-                    np.ones(count, np.float32)]
-        parts += defaults[len(parts) - 5:]
-        if shifts is not None:
-            parts[6] = shifts
-        if weights is not None:
-            parts[7] = weights
-        return cls(*parts)
+    def of(cls, parts, gamma, **named):
+        """A Batch from the replay's (s, a, r, s', terminal[, discount]) arrays (the fields in
+        their order) and any further field by name (shifts=..., weights=...; None is left out);
+        each field left out gets its neutral value (NEUTRAL, the discount gamma)."""
+        given = dict(zip(cls._fields, parts))
+        given.update((name, value) for name, value in named.items() if value is not None)
+        count = len(given["actions"])
+        return cls(**{name: given[name] if name in given else
+                      np.full((count, *FIELD_SHAPES.get(name, ())),
+                              gamma if name == "discounts" else NEUTRAL[name], FIELD_DTYPES[name])
+                      for name in cls._fields})
 
     def bursts(self, count, state_dtype):
         """The batch as `count` minibatches one after the other: each field (count, B/count,
@@ -40,6 +37,9 @@ class Batch(NamedTuple):
                        for name, part in zip(self._fields, self)))
 
 
-# the dtype of each field but the states (the network's input dtype)
+# the dtype of each field but the states (the network's input dtype), a sample's shape where it
+# is not a scalar, and the value of a field a batch leaves out (the discount: gamma)
 FIELD_DTYPES = {"actions": np.int32, "rewards": np.float32, "terminals": np.float32,
                 "discounts": np.float32, "shifts": np.int32, "weights": np.float32}
+FIELD_SHAPES = {"shifts": (4,)}
+NEUTRAL = {"shifts": 0, "weights": 1.0}

@@ -139,7 +139,7 @@ class Evaluations(Callback):
 
     def on_end(self, loop):
         """The last evaluation, and the best one of the run (resumes included) when the best
-        network is kept by evaluations (a report may keep it by something else)."""
+        network is kept by evaluations (a plug-in may keep it by something else)."""
         best = loop.run.best_mean if self.keep_best and math.isfinite(loop.run.best_mean) else None
         return {"last_eval": self.last, "best_eval": best}
 
@@ -164,7 +164,7 @@ class Checkpoints(Callback):
         loop.learn_pending()  # a checkpoint never leaves gradient steps unaccounted
         loop.join_learner()  # nor a burst in flight (the learner thread's), nor its losses
         return save_checkpoint(loop.agent, loop.run, loop.config,
-                               saved_game=resume.save_game(loop.games[0], loop.envs))
+                               saved_game=resume.save_game(loop.episodes[0], loop.envs))
 
     def on_end(self, loop):
         saved = self.save(loop)
@@ -172,7 +172,7 @@ class Checkpoints(Callback):
 
 
 class Plots(Callback):
-    """The thesis's plots (and a report's `extra` ones) every `plot_every` episodes and at the
+    """The thesis's plots (and a plug-in's `extra` ones) every `plot_every` episodes and at the
     end; a plot that fails is a line on stderr, never the end of a run."""
 
     def __init__(self, extra=()):

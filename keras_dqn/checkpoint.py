@@ -338,8 +338,7 @@ def _settings(path, text, plugins):
     """The saved settings as the Config of the report they name (version 0.1's upgraded),
     validated as --set values are."""
     try:
-        text = upgrade_settings(text, lambda: {plugin.name: plugin.legacy_fields for plugin
-                                               in plugin_module.all_plugins(plugins or {})})
+        text = upgrade_settings(text)
         name = json.loads(text)["report"]
         return plugin_module.find(name, plugins or {}).config_class.from_json(text)
     except UserError as error:

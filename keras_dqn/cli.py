@@ -77,7 +77,7 @@ def parse_args(argv, prog="main.py", epilog=None, plugins=None, default_preset="
 
 
 def resolve_config(args, plugins, default_preset="thesis"):
-    """(report, config, checkpoint metadata or None) from the preset or the checkpoint, then
+    """(plug-in, config, checkpoint metadata or None) from the preset or the checkpoint, then
     --env, --seed and --set; a seed left unset is drawn here and recorded."""
     meta = None
     if args.load:
@@ -188,10 +188,10 @@ def train_in(run_dir, args, plugin, config, meta):
     eval_env = (evaluation.evaluation_env(plugin, config, run_dir, args.video)
                 if config.eval_every else None)
     try:
-        plugins = run_callbacks(args, config, eval_env, plugin.plots, run_dir)
+        standard = run_callbacks(args, config, eval_env, plugin.plots, run_dir)
         summary = training.train(
             agent, envs, config, Run(run_dir, meta, config.tensorboard), steps=args.steps,
-            episodes=args.episodes, callbacks=plugin.callbacks(config, plugins), stop=stop,
+            episodes=args.episodes, callbacks=plugin.callbacks(config, standard), stop=stop,
             seed=config.seed + agent.step_count, learn_reward=plugin.learn_reward,
             saved_game=checkpoint.read_episode(args.load, meta) if meta else None)
         if summary["checkpoint"] is None:  # the line above says why
@@ -225,7 +225,7 @@ def unsaved(run_dir, summary):
 
 
 def training_video(args, config, run_dir, meta):
-    """VectorEnv' recording of lane 0's training games, or None (no --video, video_every=0)."""
+    """VectorEnv's recording of lane 0's training games, or None (no --video, video_every=0)."""
     if not (args.video and config.video_every):
         return None
     # a single env counts the run's games, so the recorded ones are episodes 1, N+1, ...;

@@ -4,7 +4,7 @@
 Every constant of the thesis (figure 5.21 and chapter 5.4) is a field of `Config`, under the
 thesis's own name where it has one. Each field is one `setting(default, what, limits)` call:
 the one place its default, meaning and limits are written. `None` means "not set" where a
-field is optional (a seed to draw, the game's own crop, ...). A report package extends
+field is optional (a seed to draw, the game's own crop, ...). A plug-in extends
 `Config` with its own fields (`car_racing.settings.CarConfig`). The presets are `presets.py`'s,
 `--set` and `--show` `overrides.py`'s. Nothing here imports TensorFlow.
 """
@@ -69,8 +69,9 @@ class Config:
     normalize_inputs: bool = setting(False, fixed=True,
         what="a layer maps the env's observation bounds to [-1, 1]")
     learner_thread: bool = setting(False,
-        what="train the pending gradient steps in a thread while the envs step and the agent acts on "
-             "the weights before them (CPU runs, where it acts in NumPy); off under deterministic")
+        what="train the pending gradient steps in a thread while the envs step and the agent acts "
+             "on the weights before them (CPU runs, where it acts in NumPy); off under "
+             "deterministic")
     augment: str = setting("none", choices=("none", "shift"),
         what="shift: each sampled s and s' moved by up to augment_pad pixels, edges repeated "
              "(DrQ)")

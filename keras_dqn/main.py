@@ -1,5 +1,5 @@
 """The command: `python main.py ...` in a checkout, `keras-dqn ...` (or `python -m keras_dqn`)
-in an installed copy. `cli.py` is the training command line; this adds `sweep` and the report
+in an installed copy. `cli.py` is the training command line; this adds `sweep` and the plug-in
 packages it knows."""
 import importlib
 import signal
@@ -7,9 +7,9 @@ import sys
 
 from keras_dqn.errors import Terminated, stop_on_sigterm
 
-# The report packages this command knows, by report name: each is imported only when its
+# The plug-ins (report packages) this command knows, by name: each is imported only when its
 # preset is named (`--config car_racing`) or its checkpoint loaded, so the core never
-# imports a report and a report never imports this file.
+# imports a plug-in and a plug-in never imports this file.
 PLUGIN_PACKAGES = {"car_racing": "keras_dqn.car_racing"}
 
 

@@ -14,7 +14,7 @@ from keras import layers
 
 from keras_dqn import augmentation
 from keras_dqn import dqn
-from keras_dqn.batch import FIELD_DTYPES, Batch
+from keras_dqn.batch import FIELD_DTYPES, FIELD_SHAPES, Batch
 from keras_dqn.config import Config
 from keras_dqn.errors import UserError
 from keras_dqn.numpy_policy import NumpyPolicy, single_threaded_blas
@@ -55,7 +55,7 @@ class DeepQNetwork:
                  discount_factor=None, load_path=None, config=None, input_dtype="uint8",
                  observation_bounds=None, builders=None, options=StepOptions()):
         """The thesis's arguments, each defaulting to `config`'s value; `builders` adds a
-        report's network builders to the core's (q_network.py)."""
+        plug-in's network builders to the core's (q_network.py)."""
         self.config = config = (config or Config()).given(
             learning_rate=learning_rate, batch_size=batch_size, discount_factor=discount_factor)
         self.total_action = int(total_action)
@@ -131,10 +131,10 @@ class DeepQNetwork:
 
     def _burst_signature(self):
         """A Batch of K minibatches (every field (K, B, ...)), then sync_every and done."""
-        shapes = {"states": (None, None, *self.input_dimension), "shifts": (None, None, 4)}
-        shapes["next_states"] = shapes["states"]
+        shapes = {**FIELD_SHAPES, "states": self.input_dimension,
+                  "next_states": self.input_dimension}
         dtypes = {**FIELD_DTYPES, "states": self.input_dtype, "next_states": self.input_dtype}
-        fields = [tf.TensorSpec(shapes.get(name, (None, None)), dtypes[name])
+        fields = [tf.TensorSpec((None, None, *shapes.get(name, ())), dtypes[name])
                   for name in Batch._fields]
         return fields + [tf.TensorSpec((), tf.int64), tf.TensorSpec((), tf.int64)]
 
@@ -175,40 +175,41 @@ class DeepQNetwork:
         discounts = self.config.discount_factor if discounts is None else discounts
         return dqn.td_target(rewards, discounts, terminals, self.next_values(next_states))
 
-    def _gradient_steps(self, states, actions, rewards, next_states, terminals, discounts,
-                        shifts, weights):
-        """The targets of one minibatch, then `epochs` gradient steps on it (thesis case B);
-        returns the loss and the TD errors y - Q(s, a) of the last. augment=shift first moves
-        s and s' by `shifts` (augmentation.py); replay=prioritized weighs each sample's loss
-        by its importance-sampling weight."""
+    def _gradient_steps(self, batch):
+        """The targets of one minibatch (a Batch), then `epochs` gradient steps on it (thesis
+        case B); returns the loss and the TD errors y - Q(s, a) of the last. augment=shift
+        first moves s and s' by the batch's shifts (augmentation.py); replay=prioritized weighs
+        each sample's loss by its importance-sampling weight."""
+        states, next_states = batch.states, batch.next_states
         if self.config.augment == "shift":
-            states, next_states = self._shift(states, next_states, shifts)
-        y = tf.stop_gradient(self.targets(rewards, next_states, terminals, discounts))
+            states, next_states = self._shift(states, next_states, batch.shifts)
+        y = tf.stop_gradient(self.targets(batch.rewards, next_states, batch.terminals,
+                                          batch.discounts))
         loss, errors = tf.constant(0.0), tf.zeros_like(y)
         states = self._prefix(states)
+        weights = batch.weights if self.config.replay == "prioritized" else None
         for _ in tf.range(self.config.epochs):
             with tf.GradientTape() as tape:
-                q = dqn.chosen_q(self._online(states, training=True), actions)
-                loss = dqn.td_loss(self.loss_fn, y, q,
-                                   weights if self.config.replay == "prioritized" else None)
+                q = dqn.chosen_q(self._online(states, training=True), batch.actions)
+                loss = dqn.td_loss(self.loss_fn, y, q, weights)
                 regular = self.model.losses
                 total = loss + tf.add_n(regular) if regular else loss
             self._apply(tape.gradient(total, self.model.trainable_variables))
             errors = y - q
         return loss, errors
 
-    def _train_burst(self, states, actions, rewards, next_states, terminals, discounts, shifts,
-                     weights, sync_every, done):
-        """K minibatches (K, B, ...) in one compiled call; the target syncs inside the graph every
-        `sync_every` training steps (0 = never), counted from `done` steps already taken.
-        Returns the K losses and the (K, B) TD errors."""
-        count = tf.shape(actions)[0]
+    def _train_burst(self, *inputs):
+        """K minibatches (a Batch's fields, each (K, B, ...)), then sync_every and done, in one
+        compiled call: flat tensors, so the traced call binds no structure. The target syncs
+        inside the graph every `sync_every` training steps (0 = never), counted from `done`
+        steps already taken. Returns the K losses and the (K, B) TD errors."""
+        *fields, sync_every, done = inputs
+        batch = Batch(*fields)
+        count = tf.shape(batch.actions)[0]
         losses = tf.TensorArray(tf.float32, size=count)
         errors = tf.TensorArray(tf.float32, size=count)
         for k in tf.range(count):
-            loss, error = self._gradient_steps(
-                states[k], actions[k], rewards[k], next_states[k], terminals[k], discounts[k],
-                shifts[k], weights[k])
+            loss, error = self._gradient_steps(Batch(*(field[k] for field in batch)))
             losses, errors = losses.write(k, loss), errors.write(k, error)
             if sync_every > 0 and (done + tf.cast(k, tf.int64) + 1) % sync_every == 0:
                 self._assign_target()
@@ -234,16 +235,16 @@ class DeepQNetwork:
         returns the losses and the TD errors, one row of them per minibatch."""
         if not isinstance(batch, Batch):
             batch = Batch.of(batch, self.config.discount_factor)
-        parts = [*batch.bursts(minibatches, self.input_dtype.as_numpy_dtype),
-                 np.int64(self._sync_every()), np.int64(done)]
+        bursts = batch.bursts(minibatches, self.input_dtype.as_numpy_dtype)
+        counts = np.int64(self._sync_every()), np.int64(done)
         if self._burst_traced is None:
             self.trace()
         # The traced function called with tensors: tf.function's own binding and casting of
         # ten NumPy arguments cost as much as an MLP's step (bench_learner.py, "cartpole MLP")
         if self.options.call_traced:
-            losses, errors = self._burst_traced(*map(tf.constant, parts))
+            losses, errors = self._burst_traced(*map(tf.constant, (*bursts, *counts)))
         else:
-            losses, errors = self._burst(*parts)
+            losses, errors = self._burst(*bursts, *counts)
         return losses.numpy(), errors.numpy()
 
     def _sync_every(self):

@@ -8,7 +8,7 @@ training burst or a weight load (`stale`), and computes in float32 from the floa
 (under mixed_bfloat16 those are the optimizer's master weights, so it acts on the same
 network within bfloat16's rounding of what the model computes, up to about 2 % of the
 Q-values, where a GPU run acts in bfloat16). It supports the layers the core's and the
-reports' builders use, checked once against the model; for any other layer or a mismatch
+plug-ins' builders use, checked once against the model; for any other layer or a mismatch
 `for_model` returns None and the network acts through TensorFlow.
 """
 import ctypes

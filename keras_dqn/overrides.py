@@ -51,7 +51,7 @@ def apply_overrides(config, assignments):
 
 def show(config, title):
     """Every setting of `config`, its value and what it means, one a line; `*` marks a value
-    that differs from its report's defaults."""
+    that differs from its plug-in's defaults."""
     defaults = type(config)()
     rows = [(f.name, _shown(getattr(config, f.name)), f.metadata["what"],
              getattr(config, f.name) != getattr(defaults, f.name)) for f in fields(config)]

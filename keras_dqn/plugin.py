@@ -50,13 +50,10 @@ class Plugin:
     learn_reward: Callable = clipped_reward
     # plots drawn beside the core's, plot(run_dir) -> [paths]
     plots: tuple = ()
-    # (config, the core's callbacks) -> the run's callbacks (the report may add or adjust)
+    # (config, the core's callbacks) -> the run's callbacks (the plug-in may add or adjust)
     callbacks: Callable = standard_callbacks
     # a line about each preset, for --help
     notes: dict = field(default_factory=dict)
-    # settings version 0.1 wrote into every checkpoint that are this report's now, with their
-    # defaults then (legacy.py: a core checkpoint of 0.1 must have left them so)
-    legacy_fields: dict = field(default_factory=dict)
     # its networks (by name) that the NumPy actor acts for and oneDNN trains faster:
     # cpu_kernels=auto turns oneDNN on for them (building.choose_cpu_kernels)
     onednn_networks: tuple = ()
@@ -91,7 +88,7 @@ def presets_help(plugins):
 
 
 def find_preset(name, plugins):
-    """(report, preset config) for `--config name`: the core's presets, then the reports'."""
+    """(plug-in, preset config) for `--config name`: the core's presets, then the plug-ins'."""
     if name in CORE.presets:
         return CORE, CORE.presets[name]
     found = [find(key, plugins) for key in plugins]

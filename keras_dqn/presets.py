@@ -1,6 +1,6 @@
 """The core's named presets, each citing where its values come from: the thesis's constants,
 Nature DQN, Atari 100k as DrQ(eps) runs it, and classic control (assignment 002 and
-rl-baselines3-zoo's DQN blocks). A report package has its own (`car_racing/settings.py`)."""
+rl-baselines3-zoo's DQN blocks). A plug-in has its own (`car_racing/settings.py`)."""
 from keras_dqn.config import Config
 from keras_dqn.errors import UserError
 

@@ -2,7 +2,7 @@
 
 `build_q_network` stacks the state input (uint8 frames or float observations), an optional
 normalization of the observation box, a body picked by the setting `network` (the thesis CNN,
-an MLP, or a report's builder), and the Q head (plain, or dueling). The learner's mechanics
+an MLP, or a plug-in's builder), and the Q head (plain, or dueling). The learner's mechanics
 (compiled steps, target sync, resets) are `network.py`'s.
 """
 import keras
@@ -46,7 +46,7 @@ def mlp(inputs, config):
     return x
 
 
-# builders `(inputs, config) -> last hidden tensor` by the setting `network`; a report hands
+# builders `(inputs, config) -> last hidden tensor` by the setting `network`; a plug-in hands
 # its own to DeepQNetwork (`builders`)
 BUILDERS = {"thesis_cnn": thesis_cnn, "mlp": mlp}
 
@@ -84,7 +84,7 @@ def q_head(x, total_action, config):
 def build_q_network(input_dimension, input_dtype, total_action, config, builders=None,
                     observation_bounds=None):
     """The thesis's build_network (chapter 5.2) as a function: a keras.Model from a state of
-    shape `input_dimension` to `total_action` Q-values; `builders` adds a report's bodies."""
+    shape `input_dimension` to `total_action` Q-values; `builders` adds a plug-in's bodies."""
     inputs = keras.Input(tuple(input_dimension), dtype=input_dtype, name="state")
     x = inputs
     if config.normalize_inputs:

@@ -81,15 +81,15 @@ class Episode:
 
 class Loop:
     """The state of one training invocation, which callbacks read: the agent, envs, run,
-    budget, games in progress, the pending gradient steps, and whether an evaluation a stop cut
-    short is due first."""
+    budget, the episodes in progress (one an env), the pending gradient steps, and whether an
+    evaluation a stop cut short is due first."""
 
     def __init__(self, agent, envs, config, run, budget, callbacks, stop, learn_reward):
         self.agent, self.envs, self.config, self.run = agent, envs, config, run
         self.budget, self.callbacks, self.stop = budget, callbacks, stop
         self.learn_reward = learn_reward
         self.done_steps = self.done_episodes = self.pending_steps = 0
-        self.games, self.eval_pending = [], False
+        self.episodes, self.eval_pending = [], False
 
     def play(self, seed=None, saved_game=None):
         """Train until the budget is spent or a stop is asked for; returns the summary."""
@@ -97,19 +97,19 @@ class Loop:
         self.begin(seed, saved_game)
         started = time.perf_counter()
         while self.budget.left(self) and not self.stop.requested:
-            actions = agent.choose_actions([game.state for game in self.games])
+            actions = agent.choose_actions([episode.state for episode in self.episodes])
             envs.step_async(actions)
             self.learn_pending()  # parallel envs: the pending gradient steps run while they step
-            for lane, (game, action, step) in enumerate(zip(self.games, actions,
-                                                            envs.step_wait())):
-                next_state, _ = game.pipeline.step(step.last_observation)
-                terminal = game.record(step, config.life_loss_terminal)
-                reward = (self.learn_reward(config, step.reward, game.steps)
+            for index, (episode, action, step) in enumerate(zip(self.episodes, actions,
+                                                                envs.step_wait())):
+                next_state, _ = episode.pipeline.step(step.last_observation)
+                terminal = episode.record(step, config.life_loss_terminal)
+                reward = (self.learn_reward(config, step.reward, episode.steps)
                           - step.info.get("learn_penalty", 0.0))  # an env's learning-only cost
-                agent.store_transition(game.state, action, reward,
+                agent.store_transition(episode.state, action, reward,
                                        next_state, terminal, step.truncated,
-                                       episode_end=step.ended, lane=lane)
-                game.state = next_state
+                                       episode_end=step.ended, lane=index)
+                episode.state = next_state
                 agent.count_step()
                 self.pending_steps += agent.gradient_steps_due()
                 if not envs.parallel:
@@ -117,39 +117,39 @@ class Loop:
                 self.done_steps += 1
                 self.notify("on_step")
                 if step.ended:
-                    self.end_game(lane, game, step)
+                    self.end_episode(index, episode, step)
             self.notify("between_steps")
         self.join_learner()
-        # the games still in progress are not logged: lane 0's goes on in a resumed run
+        # the episodes still in progress are not logged: env 0's goes on in a resumed run
         return self.finish(time.perf_counter() - started)
 
     def begin(self, seed, saved_game):
         self.run.open_log(self.agent.step_count)
         observations, infos = self.envs.reset(seed=seed)
-        self.games = [self.new_game(lane, observation, info)
-                      for lane, (observation, info) in enumerate(zip(observations, infos))]
-        if resume.resume_games(self.agent, self.envs, self.games, saved_game):
-            print(f"resumed the game in progress at its step {self.games[0].steps}", flush=True)
+        self.episodes = [self.new_episode(index, observation, info)
+                         for index, (observation, info) in enumerate(zip(observations, infos))]
+        if resume.resume_games(self.agent, self.envs, self.episodes, saved_game):
+            print(f"resumed the game in progress at its step {self.episodes[0].steps}", flush=True)
         self.eval_pending = resume.take_pending(self.run)  # played first, if evaluating
         self.notify("on_start")
 
-    def new_game(self, lane, observation, info):
-        game = Episode(self.envs.pipelines[lane], observation, info)
+    def new_episode(self, index, observation, info):
+        episode = Episode(self.envs.pipelines[index], observation, info)
         first_frame = self.run.dir / "preprocessed.png"
-        if lane == 0 and game.frame.dtype == np.uint8 and not first_frame.exists():
-            Image.fromarray(game.frame).save(first_frame)
-        return game
+        if index == 0 and episode.frame.dtype == np.uint8 and not first_frame.exists():
+            Image.fromarray(episode.frame).save(first_frame)
+        return episode
 
-    def end_game(self, lane, game, step):
+    def end_episode(self, index, episode, step):
         self.run.episode += 1
         self.done_episodes += 1
-        self.run.scores.append(game.score)
+        self.run.scores.append(episode.score)
         self.agent.episode_ended(self.run.episode)
-        self.notify("on_episode_end", game)
-        self.games[lane] = self.new_game(lane, step.observation, step.reset_info)
+        self.notify("on_episode_end", episode)
+        self.episodes[index] = self.new_episode(index, step.observation, step.reset_info)
 
     def learn_pending(self):
-        """The pending gradient steps; their losses go to every game in progress."""
+        """The pending gradient steps; their losses go to every episode in progress."""
         if not self.pending_steps:
             return
         losses = self.agent.learn(self.pending_steps)
@@ -157,7 +157,7 @@ class Loop:
         self.add_losses(losses)
 
     def join_learner(self):
-        """The learner thread's burst in flight joined, its losses given to the games in
+        """The learner thread's burst in flight joined, its losses given to the episodes in
         progress (before a checkpoint saves them, an evaluation plays, or the loop ends)."""
         self.agent.wait()
         self.add_losses(self.agent.take_losses())
@@ -165,8 +165,8 @@ class Loop:
     def add_losses(self, losses):
         check_losses(losses, f"at step {self.agent.step_count:,}, training step "
                              f"{self.agent.training_count:,}")
-        for game in self.games:
-            game.losses.extend(losses.tolist())
+        for episode in self.episodes:
+            episode.losses.extend(losses.tolist())
 
     def notify(self, event, *args):
         for callback in self.callbacks:

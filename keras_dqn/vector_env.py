@@ -1,6 +1,6 @@
 """Stepping the training environments: one in-process env, or N in parallel worker processes.
 
-Each env is a lane with its own frame pipeline and its own episode. `step_async` starts a step
+Each env has its own frame pipeline and its own episode (and its own lane of the replay memory). `step_async` starts a step
 and `step_wait` collects it, so the learner can train while worker processes render. When an
 episode ends the lane's env is reset in the same step (Gymnasium's SAME_STEP autoreset): the
 step carries the episode's last observation and the next episode's first one.
@@ -9,7 +9,6 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-
 
 
 @dataclass
@@ -49,7 +48,7 @@ def _worker_env(make_env, config, video=None):
 
 
 class VectorEnv:
-    """`config.num_envs` envs made by `make_env(config)` (a report's, module-level so that
+    """`config.num_envs` envs made by `make_env(config)` (a plug-in's, module-level so that
     spawned workers can import it), each with its own frame pipeline. `video`, if given,
     records lane 0's games (`_make`)."""
 
@@ -106,7 +105,7 @@ class VectorEnv:
                 final, reset_info = infos["final_obs"][i], info
                 info = _lane_info(infos.get("final_info", {}), i)
             steps.append(EnvStep(observations[i], float(rewards[i]), bool(terminated[i]),
-                                  bool(truncated[i]), info, final, reset_info))
+                                 bool(truncated[i]), info, final, reset_info))
         return steps
 
     def _single_step(self, action):
@@ -116,7 +115,7 @@ class VectorEnv:
             final = observation
             observation, reset_info = self.env.reset()
         return EnvStep(observation, float(reward), terminated, truncated, info, final,
-                        reset_info)
+                       reset_info)
 
     def drop_recording(self):
         """Lane 0's game being recorded is not the one that goes on (a resumed game)."""

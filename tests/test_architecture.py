@@ -159,3 +159,38 @@ def test_building_the_q_network_needs_only_keras():
     top |= {node.module.split(".")[0] for node in ast.walk(tree)
             if isinstance(node, ast.ImportFrom)}
     assert top == {"keras", "numpy"}
+
+
+def defined_names(module):
+    """The names a module defines at its top (and a package's submodules)."""
+    path = module_path(module)
+    names = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef, ast.AsyncFunctionDef)):
+            names.add(node.name)
+        elif isinstance(node, ast.Assign):
+            names |= {n.id for t in node.targets for n in ast.walk(t) if isinstance(n, ast.Name)}
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            names.add(node.target.id)
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            names |= {(a.asname or a.name).split(".")[0] for a in node.names}
+    if path.name == "__init__.py":
+        names |= {p.stem for p in path.parent.glob("*.py")} | {
+            p.name for p in path.parent.iterdir() if (p / "__init__.py").exists()}
+    return names
+
+
+@pytest.mark.parametrize("path", sorted(
+    str(p.relative_to(ROOT)) for folder in (PACKAGE, "bench", "tests", "docs", "car_racing")
+    for p in (ROOT / folder).rglob("*.py")) + sorted(p.name for p in ROOT.glob("*.py")))
+def test_every_name_imported_from_the_package_exists(path):
+    """`from keras_dqn.cli import quiet_tensorflow` after the function moved fails only when
+    that line runs (a bench, a function-level import): found here instead."""
+    missing = []
+    for node in ast.walk(ast.parse((ROOT / path).read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 and \
+                node.module.split(".")[0] == PACKAGE:
+            known = defined_names(node.module)
+            missing += [f"{node.module}.{a.name}" for a in node.names
+                        if a.name != "*" and a.name not in known]
+    assert not missing, f"{path} imports {missing}, which do not exist"

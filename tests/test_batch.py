@@ -23,7 +23,7 @@ def test_a_one_step_sample_gets_the_neutral_fields():
 def test_an_n_step_sample_keeps_its_discounts_and_the_agent_adds_shifts_and_weights():
     discounts = np.array([0.9, 0.81, 0.729, 0.9], np.float32)
     shifts, weights = np.full((4, 4), 2, np.int32), np.array([1, 0.5, 0.25, 1], np.float32)
-    batch = Batch.of((*replay_sample(), discounts), 0.9, shifts, weights)
+    batch = Batch.of((*replay_sample(), discounts), 0.9, shifts=shifts, weights=weights)
     assert batch.discounts is discounts and batch.shifts is shifts and batch.weights is weights
 
 

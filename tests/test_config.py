@@ -9,7 +9,6 @@ import pytest
 
 from keras_dqn import checkpoint
 from keras_dqn import legacy, overrides, presets
-from keras_dqn.car_racing import PLUGIN as CAR_PLUGIN
 from keras_dqn.car_racing.settings import PRESET as CAR, CarConfig
 from keras_dqn.config import Config
 from keras_dqn.overrides import apply_overrides
@@ -130,7 +129,7 @@ def legacy_text(base, **changes):
 
 
 def upgrade(text):
-    return legacy.upgrade_settings(text, lambda: {"car_racing": CAR_PLUGIN.legacy_fields})
+    return legacy.upgrade_settings(text)
 
 
 def test_version_0_1_settings_are_read_with_none_for_unset():
@@ -157,7 +156,7 @@ def test_a_version_0_1_checkpoint_loads_and_resumes(tmp_path, tiny_config):
         group.attrs["meta"] = json.dumps({**json.loads(group.attrs["meta"]), "format": 2})
         group.attrs["settings"] = legacy_text(tiny_config, seed=0)
         group.attrs["crc32"] = checkpoint._checksum(handle)
-    meta, settings = checkpoint.inspect(path, {"car_racing": CAR_PLUGIN})  # as main.py's table
+    meta, settings = checkpoint.inspect(path)  # no plug-in needed for a core checkpoint
     assert settings == tiny_config
     assert "restored: 40 transitions" in checkpoint.restore(path, make_agent(tiny_config), meta)
 
@@ -204,7 +203,7 @@ def test_a_misspelt_setting_suggests_the_closest_names():
 
 def test_the_fields_version_0_1_wrote_for_the_car_report_are_its_own_now():
     """legacy.py drops them from a core checkpoint of 0.1 only because the car report has
-    them: each is a CarConfig setting the core's Config lacks."""
+    them now: each is a CarConfig setting the core's Config lacks."""
     car_only = {f.name for f in fields(CarConfig)} - {f.name for f in fields(Config)}
-    assert set(CAR_PLUGIN.legacy_fields) <= car_only
-    assert set(CAR_PLUGIN.legacy_fields) == set(CAR_FIELDS)
+    assert set(legacy._VERSION_0_1_CAR_FIELDS) <= car_only
+    assert legacy._VERSION_0_1_CAR_FIELDS == CAR_FIELDS

@@ -26,7 +26,7 @@ class Losses(callbacks.Callback):
         self.losses.extend(game.losses)
 
     def on_end(self, loop):
-        self.losses.extend(loop.games[0].losses)
+        self.losses.extend(loop.episodes[0].losses)
         return {}
 
 
@@ -159,5 +159,5 @@ def test_a_periodic_checkpoint_gives_the_burst_in_flight_its_losses_first(tmp_pa
     fill(agent)
     agent.learn(5)  # in flight
     Checkpoints().save(loop)
-    assert len(loop.games[0].losses) == 5  # in the game the checkpoint saves
+    assert len(loop.episodes[0].losses) == 5  # in the game the checkpoint saves
     assert agent.learner.running is None and not agent.learner.finished

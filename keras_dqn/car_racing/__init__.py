@@ -21,7 +21,7 @@ def training_figure(run_dir):
 
 PLUGIN = Plugin(
     name="car_racing", config_class=settings.CarConfig, presets=settings.PRESETS,
-    notes=settings.NOTES, legacy_fields=settings.LEGACY_0_1_DEFAULTS,
+    notes=settings.NOTES,
     onednn_networks=("car_cnn",),
     make_env=car_dqn.make_car_env, networks={"car_cnn": car_cnn},
     exploration=car_dqn.gas_weights, learn_reward=car_dqn.learn_reward,

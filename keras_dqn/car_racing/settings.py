@@ -84,10 +84,3 @@ NOTES = {"car_racing": "report 003: CarRacing-v3 from pixels, 5 actions, the rep
          "car_racing_fast": "report 003 tuned (issue 15): Double + Dueling DQN, 3-step returns, "
                             "a gradient step every 2 steps, lr halved every 50k training steps, "
                             "best by evaluation, 400k steps"}
-
-# Version 0.1 wrote these into every checkpoint, the core's too, with these defaults (legacy.py)
-LEGACY_0_1_DEFAULTS = {
-    "car_actions": 5, "gas_weight": 15.0, "exploration": "uniform", "best_by": "eval",
-    "dropout": 0.0, "max_negative_rewards": 0, "early_stop_grace": 0,
-    "early_stop_terminal": True, "early_stop_in_eval": False, "reward_increment": 0.0,
-    "reward_increment_on": "positive"}

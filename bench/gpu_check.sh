@@ -6,15 +6,21 @@
 # PIP_FIND_LINKS=DIR PIP_NO_INDEX=1). Then it says which GPU TensorFlow sees and what
 # precision=auto picks there, and prints the train step and acting times (bench_learner.py,
 # one round) and the Ms. Pac-Man loop's steps/s (bench_atari.py, ours only). The NumPy actor
-# and the learner thread are CPU-only: on a GPU the agent acts through TensorFlow.
-# Each step has a timeout; about 5 minutes without the install. From the repository root:
+# and the learner thread are CPU-only: on a GPU the agent acts through TensorFlow. Then the
+# test suite's learner part on that TensorFlow, and the atari100k loop's agent steps/s over
+# $STEPS steps (default 3000, learning from step 1,600 as the preset does).
+# Each step has a timeout; about 8 minutes without the install. From the repository root:
 #
 #     bash bench/gpu_check.sh
+#     GPU_CHECK_ON_CPU=1 STEPS=300 bash bench/gpu_check.sh    # the same steps on a CPU (a dry run)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 sees_gpu() { "$1" -c "import tensorflow as tf, sys; sys.exit(not tf.config.list_physical_devices('GPU'))" 2>/dev/null; }
-if ! sees_gpu "$PY"; then
+STEPS=${STEPS:-3000}
+if [ -n "${GPU_CHECK_ON_CPU:-}" ]; then
+    echo "GPU_CHECK_ON_CPU: the steps on this machine's TensorFlow, GPU or not"
+elif ! sees_gpu "$PY"; then
     VENV=bench/.gpu-venv
     if [ ! -x "$VENV/bin/python" ]; then
         python3 -m venv "$VENV"
@@ -32,5 +38,18 @@ from keras_dqn.precision import compute_precision
 print('TensorFlow', tf.__version__, tf.config.list_physical_devices('GPU'))
 print('precision=auto ->', compute_precision('auto'))"
 timeout 300 "$PY" bench/bench_learner.py --rounds 1
-timeout 300 "$PY" bench/bench_atari.py --steps 3000 --repeats 1 --no-sb3 \
+timeout 300 "$PY" bench/bench_atari.py --steps "$STEPS" --repeats 1 --no-sb3 \
     --variants "ours, float32;ours, precision=auto"
+timeout 600 "$PY" -m pytest -q -n 0 -p no:cacheprovider tests/test_dqn.py tests/test_batch.py \
+    tests/test_network.py tests/test_learner.py
+RUN=$(mktemp -d)
+timeout 900 "$PY" main.py --config atari100k --steps "$STEPS" --seed 0 --json --run-dir "$RUN/run" \
+    --set learn_start=$(( STEPS < 1600 ? STEPS / 2 : 1600 )) eval_every=0 plot_every=0 \
+    tensorboard=0 final_eval_episodes=0 save_replay=0 | tail -1 > "$RUN/summary.json"
+"$PY" -c "
+import json, sys
+s = json.load(open(sys.argv[1]))
+print(f'atari100k loop: {s[\"steps\"]} agent steps in {s[\"loop_seconds\"]:.1f} s: '
+      f'{s[\"steps\"] / s[\"loop_seconds\"]:.1f} agent steps/s, {s[\"training_count\"]} gradient steps; '
+      f'100k steps would take {100_000 / (s[\"steps\"] / s[\"loop_seconds\"]) / 60:.0f} min')" "$RUN/summary.json"
+rm -rf "$RUN"

@@ -230,6 +230,13 @@ def print_table(rows):
 
 def main(argv=None):
     args = parse(argv)
+    from keras_dqn.errors import UserError
+    try:  # an unknown preset is one line, before anything is measured
+        for name in args.presets:
+            preset_config(name)
+    except UserError as error:
+        print(f"error: --presets: {error}", file=sys.stderr)
+        sys.exit(2)
     if args.onednn != "default":  # read once, when TensorFlow is imported
         os.environ["TF_ENABLE_ONEDNN_OPTS"] = args.onednn
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")

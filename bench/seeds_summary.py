@@ -15,8 +15,14 @@ import numpy as np
 
 
 def final_test(path):
-    summary = json.loads(Path(path).read_text().strip().splitlines()[-1])
-    test = summary.get("final_eval")
+    """The run's final test from its --json output, or exit with one line saying why not."""
+    try:
+        lines = Path(path).read_text().strip().splitlines()
+        summary = json.loads(lines[-1]) if lines else {}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise SystemExit(f"{path}: not a run's --json output ({error}); give the files "
+                         f"`main.py ... --json > FILE` wrote") from None
+    test = summary.get("final_eval") if isinstance(summary, dict) else None
     if not test or not test.get("complete"):
         raise SystemExit(f"{path}: no complete final test in its last line (a stopped run is "
                          f"not a result)")

@@ -38,3 +38,14 @@ def test_a_run_whose_test_was_cut_short_is_refused(tmp_path):
     stopped = run_json(tmp_path / "seed0.json", -90.0, complete=False)
     with pytest.raises(SystemExit, match="no complete final test"):
         seeds_summary.final_test(stopped)
+
+
+@pytest.mark.parametrize("content", [None, "", "not json\n", "[1, 2]\n"])
+def test_a_file_that_is_not_a_runs_output_is_one_line(tmp_path, content):
+    path = tmp_path / "seed0.json"
+    if content is not None:
+        path.write_text(content)
+    done = subprocess.run([sys.executable, str(ROOT / "bench" / "seeds_summary.py"), str(path)],
+                          capture_output=True, text=True)
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr

@@ -56,18 +56,6 @@ def cpu_model():
         return "unknown"
 
 
-def onednn_state(tf):
-    """TF_ENABLE_ONEDNN_OPTS as at import, and whether TensorFlow says oneDNN is on (its
-    default differs by CPU: off on this project's AMD EPYC, on for recent Intel ones)."""
-    try:
-        from tensorflow.python.util import _pywrap_util_port
-        enabled = bool(_pywrap_util_port.IsMklEnabled())
-    except (ImportError, AttributeError):
-        enabled = None
-    return {"TF_ENABLE_ONEDNN_OPTS": os.environ.get("TF_ENABLE_ONEDNN_OPTS", "unset"),
-            "on": enabled}
-
-
 def best_gflops(product, n, repeats):
     """2 n^3 / the fastest of `repeats` timed calls, after one warm-up call."""
     product()
@@ -240,13 +228,14 @@ def main(argv=None):
     if args.onednn != "default":  # read once, when TensorFlow is imported
         os.environ["TF_ENABLE_ONEDNN_OPTS"] = args.onednn
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
-    from keras_dqn.precision import cpu_flags, has_bfloat16
+    from keras_dqn.precision import cpu_flags, cpu_kernels, has_bfloat16
     import tensorflow as tf
     cpu, flags = cpu_model(), sorted(cpu_flags() & set(FLAGS))
     print(f"CPU: {cpu} ({os.cpu_count()} CPUs); flags: {' '.join(flags) or '-'} "
           f"(of {' '.join(FLAGS)})")
-    onednn = onednn_state(tf)
-    print(f"oneDNN: TF_ENABLE_ONEDNN_OPTS={onednn['TF_ENABLE_ONEDNN_OPTS']}, on={onednn['on']}")
+    onednn = {"TF_ENABLE_ONEDNN_OPTS": os.environ.get("TF_ENABLE_ONEDNN_OPTS", "unset"),
+              "kernels": cpu_kernels()}
+    print(f"TF_ENABLE_ONEDNN_OPTS={onednn['TF_ENABLE_ONEDNN_OPTS']}: {onednn['kernels']} kernels")
     sizes = (128, 256) if args.quick else (1024, 2048)
     rates = matmul_rates(tf, sizes, args.repeats, has_bfloat16())
     print(f"best matmul {'/'.join(map(str, sizes))}^2 of {args.repeats}, GFLOP/s: "

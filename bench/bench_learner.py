@@ -42,6 +42,10 @@ VARIANTS = {
                                                           True, {}),
     "atari100k, mixed_bfloat16, shift, nothing in XLA": ("a100k_shift", "mixed_bfloat16", False,
                                                          True, {}),
+    "atari100k, float32, shift": ("a100k_shift", "float32", True, True, {}),
+    "atari100k, float32, shift, 1 inter-op thread": ("a100k_shift", "float32", True, True,
+                                                     {"BENCH_INTER_OP": "1"}),
+    "atari100k, float32, shift, nothing in XLA": ("a100k_shift", "float32", False, True, {}),
     "car CNN (batch 64), float32": ("car", "float32", True, False, {}),
     "car CNN (batch 64), float32, tf.function binds NumPy arguments (before)":
         ("car", "float32", True, False, {"BENCH_POLY_CALL": "1"}),
@@ -140,8 +144,6 @@ def warmed(name):
     from keras_dqn.batch import Batch
     from keras_dqn import building
     network_name, precision, fused, double, _ = VARIANTS[name]
-    # the kernels a run gets (cpu_kernels=auto), unless the variant's environment names them
-    building.choose_cpu_kernels("auto", network_name != "mlp")
     building.quiet_tensorflow()
     net = build(network_name, precision, fused, double)
     rng = np.random.default_rng(0)
@@ -167,7 +169,15 @@ def with_new_moves(batch, rng=__import__("numpy").random.default_rng(1)):
     return batch._replace(shifts=rng.integers(-4, 5, batch.shifts.shape).astype(batch.shifts.dtype))
 
 
+def choose_kernels(name):
+    """The kernels a run gets (cpu_kernels=auto) unless the variant's environment names them:
+    set before TensorFlow is first imported, or it keeps its own choice."""
+    from keras_dqn import building
+    building.choose_cpu_kernels("auto", VARIANTS[name][0] != "mlp")
+
+
 def child(name):
+    choose_kernels(name)
     import tensorflow as tf
     if os.environ.get("BENCH_INTER_OP"):
         tf.config.threading.set_inter_op_parallelism_threads(int(os.environ["BENCH_INTER_OP"]))
@@ -178,6 +188,8 @@ def child(name):
     forwards = 5 if net.config.double_dqn and not net.target_is_online else 4
     result = {"train": median_seconds(lambda: net.train(with_new_moves(batch)), 20),
               "flops": forwards * size * forward_flops(net.model), "precision": net.precision}
+    if os.environ.get("BENCH_TRAIN_ONLY"):
+        return print(json.dumps(result))
     if net.actor is not None:
         net.predict(one)
         result["forward_numpy"] = median_seconds(lambda: net.predict(one), 200)
@@ -193,6 +205,7 @@ def profile(name, steps=20):
     import collections
     import glob
     import tempfile
+    choose_kernels(name)
     import tensorflow as tf
     from tensorflow.tsl.profiler.protobuf import xplane_pb2
     net, batch = warmed(name)
@@ -247,7 +260,11 @@ def main():
     parser.add_argument("--matmul", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--profile", metavar="VARIANT", help="where one variant's step goes")
     parser.add_argument("--only", metavar="TEXT", help="the variants whose name contains TEXT")
+    parser.add_argument("--train-only", action="store_true",
+                        help="time the train step alone, not the batch-1 forward passes")
     args = parser.parse_args()
+    if args.train_only:
+        os.environ["BENCH_TRAIN_ONLY"] = "1"
     if args.child:
         return child(args.child)
     if args.profile:
@@ -279,10 +296,10 @@ def plugin(rates, results, rounds):
         flops, train = runs[0]["flops"], med("train")
         limit = flops / (1e9 * rate["bfloat16" if "bfloat16" in runs[0]["precision"]
                                     else "float32"])
-        numpy_forward = med("forward_numpy")
-        shown = f"{1e3 * numpy_forward:.2f}" if numpy_forward else "-"
+        tf_forward, numpy_forward = med("forward_tf"), med("forward_numpy")
+        shown = [f"{1e3 * f:.2f}" if f else "-" for f in (tf_forward, numpy_forward)]
         print(f"| {name} | {flops / 1e9:.2f} | {1e3 * train:.1f} | {1e3 * limit:.1f} | "
-              f"{limit / train:.0%} | {1e3 * med('forward_tf'):.2f} | {shown} |")
+              f"{limit / train:.0%} | {shown[0]} | {shown[1]} |")
 
 
 if __name__ == "__main__":

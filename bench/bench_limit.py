@@ -41,7 +41,9 @@ def parse(argv=None):
     parser.add_argument("--calls", type=int, default=20, help="timed train steps (median)")
     parser.add_argument("--learn-start", type=int, default=None,
                         help="the loop runs' learn_start (default: a tenth of --steps)")
-    parser.add_argument("--onednn", choices=("default", "0", "1"), default="default")
+    parser.add_argument("--onednn", choices=("auto", "0", "1"), default="auto",
+                        help="TensorFlow's oneDNN kernels for the train step and the loops; "
+                             "auto: what a run gets (cpu_kernels=auto: on for the CNNs on x86)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (the test)")
     parser.add_argument("--json", action="store_true", help="last stdout line: JSON")
     return parser.parse_args(argv)
@@ -216,6 +218,17 @@ def print_table(rows):
               + (f"; FAILED: {row['loop_error']}" if "loop_error" in row else ""))
 
 
+def choose_kernels(onednn, presets):
+    """TF_ENABLE_ONEDNN_OPTS for the train steps measured here, read once when TensorFlow is
+    imported; the loops (main.py, subprocesses) inherit it. auto: what a run of a CNN preset
+    gets on this CPU (cpu_kernels=auto), if any of `presets` is one."""
+    if onednn == "auto":
+        from keras_dqn.building import choose_cpu_kernels
+        choose_cpu_kernels("auto", any(preset_config(name).network != "mlp" for name in presets))
+    else:
+        os.environ["TF_ENABLE_ONEDNN_OPTS"] = onednn
+
+
 def main(argv=None):
     args = parse(argv)
     from keras_dqn.errors import UserError
@@ -225,8 +238,7 @@ def main(argv=None):
     except UserError as error:
         print(f"error: --presets: {error}", file=sys.stderr)
         sys.exit(2)
-    if args.onednn != "default":  # read once, when TensorFlow is imported
-        os.environ["TF_ENABLE_ONEDNN_OPTS"] = args.onednn
+    choose_kernels(args.onednn, args.presets)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     from keras_dqn.precision import cpu_flags, cpu_kernels, has_bfloat16
     import tensorflow as tf

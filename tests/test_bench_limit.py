@@ -64,3 +64,16 @@ def test_a_quick_run_reports_positive_finite_fractions():
     assert row["step_gflop"] == pytest.approx(64 * sum(CARTPOLE_LAYERS) * 5 / 1e9)
     for key in ("train_fraction", "loop_fraction", "loop_fraction_done", "steps_per_s"):
         assert row[key] > 0 and math.isfinite(row[key]), key
+
+
+@pytest.mark.parametrize("onednn, presets, expected", [
+    ("auto", ["cartpole", "thesis"], "1"),  # a CNN: oneDNN on x86, as cpu_kernels=auto
+    ("auto", ["cartpole"], None),  # MLPs only: TensorFlow's own choice
+    ("0", ["thesis"], "0"),
+])
+def test_the_train_steps_and_the_loops_get_the_kernels_a_run_gets(monkeypatch, onednn, presets,
+                                                                  expected):
+    monkeypatch.delenv("TF_ENABLE_ONEDNN_OPTS", raising=False)
+    monkeypatch.setattr("platform.machine", lambda: "x86_64")
+    bench_limit.choose_kernels(onednn, presets)
+    assert bench_limit.os.environ.get("TF_ENABLE_ONEDNN_OPTS") == expected

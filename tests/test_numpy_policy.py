@@ -77,6 +77,28 @@ def test_the_actor_follows_training_and_set_weights():
     assert net.predict(states) == model_q(other.model, states)
 
 
+@pytest.mark.parametrize("changes, options", [
+    ({}, {}),  # the optimizer's update fused by XLA (the default)
+    ({}, {"fuse_update": False}),  # Keras's own update: assign ops on each variable
+    ({"jit_compile": True}, {}),  # the whole step in XLA
+])
+def test_the_actor_keeps_the_weights_it_read_while_training_writes_new_ones(changes, options):
+    """What the actor read stays as it was through a train step until it refreshes: the
+    learner thread trains while the loop acts on the weights from before the burst (a live
+    read of the variables, or a view of a buffer the update writes into, fails here)."""
+    from keras_dqn.network import StepOptions
+    config = preset("thesis").replace(frame_size=44, hidden_units=(16,), learning_rate=0.01,
+                                      **changes)
+    net = DeepQNetwork(4, config=config, options=StepOptions(**options))
+    states = frames(net, 8)
+    before = net.predict(states)
+    batch = (states, RNG.integers(0, 4, 8), np.ones(8, np.float32), states,
+             np.zeros(8, np.float32))
+    net.train_burst(batch)  # the weights change; the actor is not told (the thread's case)
+    assert not np.allclose(net.model(states).numpy(), before)
+    assert not net.actor.stale and np.array_equal(net.actor(states), before)
+
+
 def test_same_padded_pools_pad_where_tensorflow_pads():
     x = RNG.normal(size=(2, 10, 7, 3)).astype(np.float32)
     for size in (2, 3, 4):

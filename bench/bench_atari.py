@@ -131,6 +131,7 @@ def sb3(python, steps, train_every):
 
 VARIANTS = {  # name: extra --set values
     "ours, float32": [],
+    "ours, float32, Eigen kernels (before cpu_kernels=auto)": ["cpu_kernels=eigen"],
     "ours, precision=auto": ["precision=auto"],
     "ours, precision=auto, learner thread": ["precision=auto", "learner_thread=1"],
     "ours, float32, Huber loss (SB3's)": ["loss=huber"],

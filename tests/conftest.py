@@ -1,5 +1,6 @@
 import contextlib
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 MAX_WORKERS = 8  # each worker imports TensorFlow (about 0.7 GB)
+# The Ctrl-C tests send SIGINT to main.py in a child process. A job started in the background
+# by a shell without job control (`nohup ./.ci/run &`) has SIGINT ignored, its children
+# inherit that and Python then sets no KeyboardInterrupt handler, so a SIGINT that lands
+# before main.py sets its own is dropped. With Python's handler here, children start with
+# the default again.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 HANG_LOG = ROOT / ".pytest_cache" / f"run_here-hang-{os.getpid()}.txt"  # see run_here
 
 
@@ -58,7 +66,6 @@ def run_here(*args, cwd=None, module="main", timeout=300):
     import importlib
     import io
     import logging
-    import signal
     import warnings
     entry = importlib.import_module(ENTRIES.get(module, module))
     argv = list(map(str, args))

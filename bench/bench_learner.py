@@ -45,7 +45,8 @@ VARIANTS = {
     "atari100k, float32, shift": ("a100k_shift", "float32", True, True, {}),
     "atari100k, float32, shift, 1 inter-op thread": ("a100k_shift", "float32", True, True,
                                                      {"BENCH_INTER_OP": "1"}),
-    "atari100k, float32, shift, nothing in XLA": ("a100k_shift", "float32", False, True, {}),
+    "atari100k, float32, shift, update and shift outside XLA": ("a100k_shift", "float32", False,
+                                                                 True, {}),
     "car CNN (batch 64), float32": ("car", "float32", True, False, {}),
     "car CNN (batch 64), float32, tf.function binds NumPy arguments (before)":
         ("car", "float32", True, False, {"BENCH_POLY_CALL": "1"}),
@@ -169,18 +170,21 @@ def with_new_moves(batch, rng=__import__("numpy").random.default_rng(1)):
     return batch._replace(shifts=rng.integers(-4, 5, batch.shifts.shape).astype(batch.shifts.dtype))
 
 
-def choose_kernels(name):
-    """The kernels a run gets (cpu_kernels=auto) unless the variant's environment names them:
-    set before TensorFlow is first imported, or it keeps its own choice."""
+def start_tensorflow(name):
+    """TensorFlow as the variant runs it: the variant's environment, then the kernels a run
+    gets (cpu_kernels=auto) unless that environment names them, both set before TensorFlow is
+    first imported (it reads them once), then its inter-op threads where the variant sets them."""
     from keras_dqn import building
+    os.environ.update(VARIANTS[name][4])
     building.choose_cpu_kernels("auto", VARIANTS[name][0] != "mlp")
-
-
-def child(name):
-    choose_kernels(name)
     import tensorflow as tf
     if os.environ.get("BENCH_INTER_OP"):
         tf.config.threading.set_inter_op_parallelism_threads(int(os.environ["BENCH_INTER_OP"]))
+    return tf
+
+
+def child(name):
+    start_tensorflow(name)
     net, batch = warmed(name)
     one, size = batch[0][:1], net.config.batch_size
     # online forward + backward (~3 forwards) + the target's (and Double DQN's online) on s';
@@ -205,16 +209,15 @@ def profile(name, steps=20):
     import collections
     import glob
     import tempfile
-    choose_kernels(name)
-    import tensorflow as tf
+    tf = start_tensorflow(name)
     from tensorflow.tsl.profiler.protobuf import xplane_pb2
     net, batch = warmed(name)
     folder = tempfile.mkdtemp()
     tf.profiler.experimental.start(folder)
-    start = time.perf_counter()
+    began = time.perf_counter()
     for _ in range(steps):
         net.train(batch)
-    wall = (time.perf_counter() - start) / steps
+    wall = (time.perf_counter() - began) / steps
     tf.profiler.experimental.stop()
     space = xplane_pb2.XSpace()
     with open(glob.glob(f"{folder}/**/*.xplane.pb", recursive=True)[0], "rb") as handle:

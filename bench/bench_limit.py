@@ -42,8 +42,9 @@ def parse(argv=None):
     parser.add_argument("--learn-start", type=int, default=None,
                         help="the loop runs' learn_start (default: a tenth of --steps)")
     parser.add_argument("--onednn", choices=("auto", "0", "1"), default="auto",
-                        help="TensorFlow's oneDNN kernels for the train step and the loops; "
-                             "auto: what a run gets (cpu_kernels=auto: on for the CNNs on x86)")
+                        help="TensorFlow's oneDNN kernels for the train steps and the loops, "
+                             "one choice for all the presets; auto: what a run of a CNN preset "
+                             "gets (cpu_kernels=auto: on for the CNNs on x86) if any is one")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (the test)")
     parser.add_argument("--json", action="store_true", help="last stdout line: JSON")
     return parser.parse_args(argv)

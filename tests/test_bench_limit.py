@@ -1,6 +1,7 @@
 """bench/bench_limit.py: its FLOP counter against hand computations, and one --quick run."""
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -73,7 +74,28 @@ def test_a_quick_run_reports_positive_finite_fractions():
 ])
 def test_the_train_steps_and_the_loops_get_the_kernels_a_run_gets(monkeypatch, onednn, presets,
                                                                   expected):
-    monkeypatch.delenv("TF_ENABLE_ONEDNN_OPTS", raising=False)
+    monkeypatch.setenv("TF_ENABLE_ONEDNN_OPTS", "")  # recorded, so undone after the test
+    monkeypatch.delenv("TF_ENABLE_ONEDNN_OPTS")
     monkeypatch.setattr("platform.machine", lambda: "x86_64")
     bench_limit.choose_kernels(onednn, presets)
     assert bench_limit.os.environ.get("TF_ENABLE_ONEDNN_OPTS") == expected
+
+
+def test_both_benches_choose_the_kernels_before_tensorflow_is_imported():
+    """TensorFlow reads TF_ENABLE_ONEDNN_OPTS once, at its import: a bench that imported it
+    first measured Eigen where a run gets oneDNN (bench_learner.py did, until issue 40)."""
+    code = ("import sys; sys.path[:0] = [sys.argv[1], sys.argv[1] + '/bench']\n"
+            "import os, bench_learner, bench_limit\n"
+            "bench_limit.choose_kernels('auto', ['thesis'])\n"
+            "print('tensorflow' in sys.modules)\n"
+            "os.environ.pop('TF_ENABLE_ONEDNN_OPTS', None)\n"
+            "bench_learner.start_tensorflow('thesis CNN, float32')\n"
+            "import platform; x86 = platform.machine().lower() in ('x86_64', 'amd64')\n"
+            "from keras_dqn.precision import cpu_kernels\n"
+            "print(cpu_kernels(), 'onednn' if x86 else 'eigen')")
+    env = {k: v for k, v in os.environ.items() if k != "TF_ENABLE_ONEDNN_OPTS"}
+    done = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True,
+                          text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    imported, got, expected = done.stdout.split()[-3:]
+    assert imported == "False" and got == expected

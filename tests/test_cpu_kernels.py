@@ -21,7 +21,8 @@ X86 = platform.machine().lower() in ("x86_64", "amd64")
     ("auto", True, "0", "0"), ("auto", False, None, None),
     ("auto", True, None, "1" if X86 else None)])
 def test_the_setting_sets_tensorflows_switch(monkeypatch, setting, cnn, environment, expected):
-    monkeypatch.delenv("TF_ENABLE_ONEDNN_OPTS", raising=False)
+    monkeypatch.setenv("TF_ENABLE_ONEDNN_OPTS", "")  # recorded, so undone after the test
+    monkeypatch.delenv("TF_ENABLE_ONEDNN_OPTS")
     if environment is not None:
         monkeypatch.setenv("TF_ENABLE_ONEDNN_OPTS", environment)
     building.choose_cpu_kernels(setting, cnn)

@@ -84,18 +84,18 @@ def test_the_actor_follows_training_and_set_weights():
 ])
 def test_the_actor_keeps_the_weights_it_read_while_training_writes_new_ones(changes, options):
     """What the actor read stays as it was through a train step until it refreshes: the
-    learner thread trains while the loop acts on the weights from before the burst (a live
-    read of the variables, or a view of a buffer the update writes into, fails here)."""
+    learner thread trains while the loop acts on the weights from before the burst (seen
+    failing with the actor reading the variables live)."""
     from keras_dqn.network import StepOptions
     config = preset("thesis").replace(frame_size=44, hidden_units=(16,), learning_rate=0.01,
                                       **changes)
     net = DeepQNetwork(4, config=config, options=StepOptions(**options))
     states = frames(net, 8)
-    before = net.predict(states)
+    before, model_before = net.predict(states), net.model(states).numpy()
     batch = (states, RNG.integers(0, 4, 8), np.ones(8, np.float32), states,
              np.zeros(8, np.float32))
     net.train_burst(batch)  # the weights change; the actor is not told (the thread's case)
-    assert not np.allclose(net.model(states).numpy(), before)
+    assert not np.allclose(net.model(states).numpy(), model_before, rtol=1e-3)
     assert not net.actor.stale and np.array_equal(net.actor(states), before)
 
 

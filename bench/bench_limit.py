@@ -224,8 +224,11 @@ def choose_kernels(onednn, presets):
     imported; the loops (main.py, subprocesses) inherit it. auto: what a run of a CNN preset
     gets on this CPU (cpu_kernels=auto), if any of `presets` is one."""
     if onednn == "auto":
-        from keras_dqn.building import choose_cpu_kernels
-        choose_cpu_kernels("auto", any(preset_config(name).network != "mlp" for name in presets))
+        from keras_dqn import building, plugin
+        from keras_dqn.main import PLUGINS
+        configs = [preset_config(name) for name in presets]
+        building.choose_cpu_kernels("auto", any(
+            building.onednn_trains_faster(c, plugin.find(c.PLUGIN, PLUGINS)) for c in configs))
     else:
         os.environ["TF_ENABLE_ONEDNN_OPTS"] = onednn
 

@@ -17,14 +17,23 @@ from keras_dqn.replay_memory import check_memory
 ONEDNN_NETWORKS = ("thesis_cnn",)
 
 
+def on_x86():
+    return platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
+
+
+def onednn_trains_faster(config, plugin):
+    """Whether the run's network is one that oneDNN trains faster (the core's CNN, a plug-in's
+    listed ones), what cpu_kernels=auto turns it on for."""
+    return config.network in (*ONEDNN_NETWORKS, *plugin.onednn_networks)
+
+
 def choose_cpu_kernels(setting, convolutional):
     """Set TF_ENABLE_ONEDNN_OPTS for the TensorFlow import to come. auto: oneDNN's kernels for
     a `convolutional` network on x86, where TensorFlow leaves them off on CPUs without
     AVX-512 (they train the CNNs faster there, the MLPs no faster: issue 40); the user's
     environment and TensorFlow's own choice are kept otherwise."""
     if setting == "auto":
-        x86 = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
-        if x86 and convolutional:
+        if on_x86() and convolutional:
             os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "1")
         return
     os.environ["TF_ENABLE_ONEDNN_OPTS"] = "1" if setting == "onednn" else "0"
@@ -62,8 +71,7 @@ def observation_bounds(config, observation_space):
 def build_agent(plugin, config, pipeline, total_action, observation_space=None):
     """The agent for these settings, with the plug-in's network builders and exploration rule;
     TensorFlow is imported here, quietly, and seeded."""
-    choose_cpu_kernels(config.cpu_kernels,
-                       config.network in (*ONEDNN_NETWORKS, *plugin.onednn_networks))
+    choose_cpu_kernels(config.cpu_kernels, onednn_trains_faster(config, plugin))
     tf = quiet_tensorflow()
     import keras
     from keras_dqn.agent import Agent  # imports TensorFlow: only once the settings are known good

@@ -80,9 +80,15 @@ def test_the_package_imports_none_of_the_top_level_files(name):
     assert not back, f"{name} imports the checkout's {sorted(back)}: point it into {PACKAGE}"
 
 
-@pytest.mark.parametrize("path", sorted(
-    str(p.relative_to(ROOT)) for folder in (PACKAGE, "bench", "tests", "docs")
-    for p in (ROOT / folder).rglob("*.py")))
+def project_files(*folders):
+    """The .py files under `folders`, not those of the benches' own venvs (bench/.sb3-venv,
+    bench/.gpu-venv) or any other hidden folder."""
+    return sorted(str(p.relative_to(ROOT)) for folder in folders
+                  for p in (ROOT / folder).rglob("*.py")
+                  if not any(part.startswith(".") for part in p.relative_to(ROOT).parts))
+
+
+@pytest.mark.parametrize("path", project_files(PACKAGE, "bench", "tests", "docs"))
 def test_no_bare_import_of_a_module_that_moved_into_the_package(path):
     """`import cli` or `from config import ...`, in code or in a code string run by a
     subprocess, finds nothing once the modules live in keras_dqn/ (the checkout's own top-level
@@ -180,9 +186,8 @@ def defined_names(module):
     return names
 
 
-@pytest.mark.parametrize("path", sorted(
-    str(p.relative_to(ROOT)) for folder in (PACKAGE, "bench", "tests", "docs", "car_racing")
-    for p in (ROOT / folder).rglob("*.py")) + sorted(p.name for p in ROOT.glob("*.py")))
+@pytest.mark.parametrize("path", project_files(PACKAGE, "bench", "tests", "docs", "car_racing")
+                         + sorted(p.name for p in ROOT.glob("*.py")))
 def test_every_name_imported_from_the_package_exists(path):
     """`from keras_dqn.cli import quiet_tensorflow` after the function moved fails only when
     that line runs (a bench, a function-level import): found here instead."""

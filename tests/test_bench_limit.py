@@ -69,6 +69,7 @@ def test_a_quick_run_reports_positive_finite_fractions():
 
 @pytest.mark.parametrize("onednn, presets, expected", [
     ("auto", ["cartpole", "thesis"], "1"),  # a CNN: oneDNN on x86, as cpu_kernels=auto
+    ("auto", ["car_racing_fast"], "1"),  # a plug-in's CNN (its onednn_networks)
     ("auto", ["cartpole"], None),  # MLPs only: TensorFlow's own choice
     ("0", ["thesis"], "0"),
 ])
@@ -90,9 +91,9 @@ def test_both_benches_choose_the_kernels_before_tensorflow_is_imported():
             "print('tensorflow' in sys.modules)\n"
             "os.environ.pop('TF_ENABLE_ONEDNN_OPTS', None)\n"
             "bench_learner.start_tensorflow('thesis CNN, float32')\n"
-            "import platform; x86 = platform.machine().lower() in ('x86_64', 'amd64')\n"
+            "from keras_dqn.building import on_x86\n"
             "from keras_dqn.precision import cpu_kernels\n"
-            "print(cpu_kernels(), 'onednn' if x86 else 'eigen')")
+            "print(cpu_kernels(), 'onednn' if on_x86() else 'eigen')")
     env = {k: v for k, v in os.environ.items() if k != "TF_ENABLE_ONEDNN_OPTS"}
     done = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True,
                           text=True, env=env, timeout=120)

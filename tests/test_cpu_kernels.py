@@ -3,7 +3,6 @@ CNNs on x86, where TensorFlow leaves them off on CPUs without AVX-512; not for t
 user's environment kept under auto, said in the run's first lines, recorded in the checkpoint."""
 import json
 import os
-import platform
 import subprocess
 import sys
 
@@ -13,7 +12,7 @@ import pytest
 from keras_dqn import building, checkpoint
 from tests.conftest import ROOT
 
-X86 = platform.machine().lower() in ("x86_64", "amd64")
+X86 = building.on_x86()
 
 
 @pytest.mark.parametrize("setting, cnn, environment, expected", [

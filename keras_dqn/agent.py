@@ -6,7 +6,7 @@ Epsilon is a pure function of the step counter, so a resumed run continues the s
 """
 import numpy as np
 
-from keras_dqn.augmentation import draw_shifts
+from keras_dqn.augmentation import draw_intensities, draw_shifts
 from keras_dqn.batch import Batch
 from keras_dqn.config import Config
 from keras_dqn.errors import TrainingError
@@ -116,10 +116,13 @@ class Agent:
         return int(best[0] if best.size == 1 else (rng or self.rng).choice(best))
 
     def epsilon_at(self, steps):
-        return max(self.config.epsilon_min, self.config.epsilon - self.config.epsilon_decay * steps)
+        config = self.config
+        decayed = max(0, steps - config.epsilon_warmup)
+        return max(config.epsilon_min, config.epsilon - config.epsilon_decay * decayed)
 
     def update_epsilon(self):
-        """The thesis's linear decay to its floor, as a function of the step count."""
+        """The thesis's linear decay to its floor, as a function of the step count (after
+        epsilon_warmup steps at the start value, where that is set)."""
         self.epsilon = self.epsilon_at(self.step_count)
 
     def count_step(self):
@@ -143,8 +146,9 @@ class Agent:
     def sample_exp_batch(self, times=1):
         """A Batch (batch.py) of `times` minibatches of batch_size transitions, drawn together
         (one vectorised draw): with n-step returns their discounts, with augment=shift the
-        moves of s and s' (augmentation.py), with replay=prioritized their importance-sampling
-        weights (the draw's ticket, to update their priorities, goes to `tickets`)."""
+        moves of s and s' (augmentation.py), with augment_intensity their brightness factors,
+        with replay=prioritized their importance-sampling weights (the draw's ticket, to
+        update their priorities, goes to `tickets`)."""
         config, count, weights = self.config, times * self.config.batch_size, None
         if self.prioritized:
             parts, weights, ticket = self.memory.sample_prioritized(
@@ -154,7 +158,10 @@ class Agent:
             parts = self.memory.sample(count)
         shifts = (draw_shifts(self.rng, count, config.augment_pad) if config.augment == "shift"
                   else None)
-        return Batch.of(parts, config.discount_factor, shifts=shifts, weights=weights)
+        intensities = (draw_intensities(self.rng, count, config.augment_intensity)
+                       if config.augment_intensity else None)
+        return Batch.of(parts, config.discount_factor, shifts=shifts, weights=weights,
+                        intensities=intensities)
 
     def priority_beta(self):
         """replay=prioritized's importance-sampling exponent: priority_beta rising linearly

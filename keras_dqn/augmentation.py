@@ -1,7 +1,9 @@
 """DrQ's random shift (Kostrikov et al. 2021), inside the compiled train step: each sampled
 state moved by up to `pad` pixels in each direction, the edge pixels repeated into the gap.
 That equals padding by `pad` with the edge values (`padding_mode='replicate'`) and cropping
-the old size at a random place, without building the padded batch."""
+the old size at a random place, without building the padded batch. And the intensity jitter
+Dopamine's DrQ adds after it (from SPR, Schwarzer et al. 2021): each state's pixels scaled by
+one factor of its own."""
 import numpy as np
 import tensorflow as tf
 
@@ -10,6 +12,13 @@ def draw_shifts(rng, count, pad):
     """`count` pairs of (row, column) moves for s and for s', each in [-pad, pad]: shape
     (count, 4), drawn from the agent's generator so a resumed run draws the same ones."""
     return rng.integers(-pad, pad + 1, size=(count, 4)).astype(np.int32)
+
+
+def draw_intensities(rng, count, scale):
+    """`count` pairs of factors for s and for s', each 1 + scale * clip(N(0, 1), -2, 2):
+    shape (count, 2), from the agent's generator like the shifts."""
+    noise = np.clip(rng.standard_normal((count, 2)), -2.0, 2.0)
+    return (1.0 + scale * noise).astype(np.float32)
 
 
 def shift(states, moves):

@@ -15,11 +15,13 @@ class Batch(NamedTuple):
     discounts: np.ndarray  # (B,) float32: gamma^k for the k rewards summed
     shifts: np.ndarray  # (B, 4) int32: augment=shift's moves of s and s' (augmentation.py)
     weights: np.ndarray  # (B,) float32: replay=prioritized's importance-sampling weights
+    intensities: np.ndarray  # (B, 2) float32: augment_intensity's factors of s and s'
 
     @classmethod
     def of(cls, parts, gamma, **named):
         """A Batch from the replay's (s, a, r, s', terminal[, discount]) arrays (the fields in
-        their order) and any further field by name (shifts=..., weights=...; None is left out);
+        their order) and any further field by name (shifts=..., weights=..., intensities=...; None
+        is left out);
         each field left out gets its neutral value (NEUTRAL, the discount gamma)."""
         given = dict(zip(cls._fields, parts))
         given.update((name, value) for name, value in named.items() if value is not None)
@@ -40,6 +42,7 @@ class Batch(NamedTuple):
 # the dtype of each field but the states (the network's input dtype), a sample's shape where it
 # is not a scalar, and the value of a field a batch leaves out (the discount: gamma)
 FIELD_DTYPES = {"actions": np.int32, "rewards": np.float32, "terminals": np.float32,
-                "discounts": np.float32, "shifts": np.int32, "weights": np.float32}
-FIELD_SHAPES = {"shifts": (4,)}
-NEUTRAL = {"shifts": 0, "weights": 1.0}
+                "discounts": np.float32, "shifts": np.int32, "weights": np.float32,
+                "intensities": np.float32}
+FIELD_SHAPES = {"shifts": (4,), "intensities": (2,)}
+NEUTRAL = {"shifts": 0, "weights": 1.0, "intensities": 1.0}

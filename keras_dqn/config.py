@@ -76,12 +76,19 @@ class Config:
         what="shift: each sampled s and s' moved by up to augment_pad pixels, edges repeated "
              "(DrQ)")
     augment_pad: int = setting(4, "augment=shift: the largest move in pixels", above=0)
+    augment_intensity: float = setting(0.0, minimum=0, below=0.5,
+        what="each sampled s and s' scaled by 1 + augment_intensity * clip(N(0, 1), -2, 2) "
+             "(Schwarzer et al. 2021; Dopamine's DrQ: 0.05); 0 = off")
     reset_every: int = setting(0, minimum=0,
         what="training steps between resets of the last reset_layers layers and their optimizer "
              "moments (Nikishin et al. 2022); 0 = off")
     reset_layers: int = setting(1, above=0,
         what="layers a reset draws afresh, from the output back (the dueling head's two streams "
              "are one)")
+    reset_shrink: float = setting(1.0, minimum=0, maximum=1,
+        what="at a reset, every other layer's weights become reset_shrink * theirs + (1 - "
+             "reset_shrink) * freshly drawn ones (shrink and perturb: Ash and Adams 2020; "
+             "BBF: 0.5); 1 = kept")
     epochs: int = setting(1, above=0,
         what="gradient steps on each sampled batch (thesis table 6.1, case B: 100)")
     precision: str = setting("float32", choices=("float32", "mixed_bfloat16", "auto"),
@@ -95,6 +102,9 @@ class Config:
         what="XLA for the training burst (faster for MLPs, slower for CNNs)")
     l2_regularization: float = setting(0.0, minimum=0,
         what="L2 factor on the Q head's kernel (and a report network's)")
+    weight_decay: float = setting(0.0, minimum=0, below=1,
+        what="decoupled weight decay: each update shrinks every weight by learning_rate * "
+             "weight_decay of itself (AdamW: Loshchilov and Hutter 2019; BBF: 0.1); 0 = off")
     lr_decay_rate: float = setting(1.0, above=0,
         what="ExponentialDecay: lr * rate ** (training_step / decay_steps)")
     lr_decay_steps: int = setting(None, kind=int, above=0, optional=True,
@@ -106,6 +116,9 @@ class Config:
     epsilon: float = setting(1.0, "thesis EPSILON, the starting value", minimum=0, maximum=1)
     epsilon_decay: float = setting(9e-7, "thesis EPSILON_DECAY, subtracted every step", minimum=0)
     epsilon_min: float = setting(0.1, "the thesis's floor in update_epsilon", minimum=0, maximum=1)
+    epsilon_warmup: int = setting(0, minimum=0,
+        what="env steps epsilon holds its start value before it decays (Dopamine's warm-up: "
+             "learn_start); 0 = decays from the first step, as the thesis's does")
     epsilon_test: float = setting(0.05, "choose_action(testing=True)", minimum=0, maximum=1)
     learn_start: int = setting(200, "transitions stored before learning starts", minimum=0)
     train_every: int = setting(4, "learn every N steps", above=0)

@@ -69,6 +69,10 @@ class DeepQNetwork:
             raise UserError(f"augment={config.augment} moves image frames; this env's states "
                             f"are {self.input_dtype.name} of shape {self.input_dimension}: set "
                             f"augment=none")
+        if config.augment_intensity and self.input_dtype != tf.uint8:
+            raise UserError(f"augment_intensity={config.augment_intensity} scales image frames; "
+                            f"this env's states are {self.input_dtype.name}: set "
+                            f"augment_intensity=0")
         # a target synced after every training step is the online net: one forward, no copies
         self.target_is_online = (config.target_network and config.target_update_every == 1
                                  and config.target_update_unit == "training_steps")
@@ -99,7 +103,8 @@ class DeepQNetwork:
             schedule = keras.optimizers.schedules.ExponentialDecay(
                 schedule, self.config.lr_decay_steps, self.config.lr_decay_rate)
         clip = {"global_clipnorm": self.config.grad_clip_norm} if self.config.grad_clip_norm else {}
-        options = dict(epsilon=self.config.optimizer_epsilon, **clip)
+        decay = {"weight_decay": self.config.weight_decay} if self.config.weight_decay else {}
+        options = dict(epsilon=self.config.optimizer_epsilon, **clip, **decay)
         if self.config.optimizer == "adam":
             return keras.optimizers.Adam(schedule, **options)
         return keras.optimizers.RMSprop(schedule, rho=self.config.rmsprop_rho,
@@ -140,15 +145,30 @@ class DeepQNetwork:
 
     def _learner_parts(self):
         """(prefix, online body, target body) of the learner's passes: the prefix, the same
-        weightless layers in both nets, runs once per batch of states."""
-        whole_in_xla = self.config.jit_compile
-        split = self.options.xla_prefix and not whole_in_xla
+        weightless layers in both nets, runs once per batch of states; augment_intensity
+        scales its output, the frames as the first conv takes them."""
+        in_xla = self.options.xla_prefix and not self.config.jit_compile  # jit: all is XLA
+        split = in_xla or self.config.augment_intensity
         online = split_at_first_conv(self.model) if split else None
         if online is None:
+            if self.config.augment_intensity:
+                raise UserError(f"augment_intensity={self.config.augment_intensity} scales the "
+                                f"frames before the first convolution, and this network has "
+                                f"other layers before it: set augment_intensity=0")
             return (lambda s: s), self.model, self.target_model
         prefix, body = online
-        compiled = tf.function(lambda s: prefix(s, training=False), jit_compile=True)
-        return compiled, body, split_at_first_conv(self.target_model)[1]
+        run = lambda s: prefix(s, training=False)
+        return (tf.function(run, jit_compile=True) if in_xla else run), body, \
+            split_at_first_conv(self.target_model)[1]
+
+    def _inputs(self, states, factors=None):
+        """States as the body takes them (the prefix's layout and scaling), each multiplied
+        by its intensity factor when augment_intensity is on."""
+        states = self._prefix(states)
+        if factors is None or not self.config.augment_intensity:
+            return states
+        factors = tf.reshape(factors, (-1,) + (1,) * (len(states.shape) - 1))
+        return states * tf.cast(factors, states.dtype)
 
     def trace(self):
         """Trace the compiled training burst and forward pass now, not inside their first call
@@ -156,37 +176,40 @@ class DeepQNetwork:
         self._burst_traced = self._burst.get_concrete_function()
         self._forward.get_concrete_function()
 
-    def next_values(self, next_states):
+    def next_values(self, next_states, factors=None):
         """The operator over the next state's Q-values: max (with Double DQN: the online net's
         argmax, valued by the target net) or mellowmax, log(mean(exp(w q))) / w (Asadi and
         Littman 2017). target_network=False takes them from the online net (DeepMellow), and
         so does a target synced every training step, which holds the same weights."""
         separate = self.config.target_network and not self.target_is_online
-        next_states = self._prefix(next_states)
+        next_states = self._inputs(next_states, factors)
         online = self._online(next_states, training=False) if (
             self.config.double_dqn or not separate) else None
         next_q = self._target(next_states, training=False) if separate else online
         return dqn.next_value(next_q, online if self.config.double_dqn else None,
                               self.config.operator, self.config.mellowmax_omega)
 
-    def targets(self, rewards, next_states, terminals, discounts=None):
+    def targets(self, rewards, next_states, terminals, discounts=None, factors=None):
         """y = r + discount * next value * (1 - terminal). The discount is gamma, or gamma^k
-        for an n-step return that ended after k steps."""
+        for an n-step return that ended after k steps; `factors`, augment_intensity's of s'."""
         discounts = self.config.discount_factor if discounts is None else discounts
-        return dqn.td_target(rewards, discounts, terminals, self.next_values(next_states))
+        return dqn.td_target(rewards, discounts, terminals,
+                             self.next_values(next_states, factors))
 
     def _gradient_steps(self, batch):
         """The targets of one minibatch (a Batch), then `epochs` gradient steps on it (thesis
         case B); returns the loss and the TD errors y - Q(s, a) of the last. augment=shift
-        first moves s and s' by the batch's shifts (augmentation.py); replay=prioritized weighs
-        each sample's loss by its importance-sampling weight."""
+        first moves s and s' by the batch's shifts (augmentation.py), augment_intensity then
+        scales them by its factors; replay=prioritized weighs each sample's loss by its
+        importance-sampling weight."""
         states, next_states = batch.states, batch.next_states
         if self.config.augment == "shift":
             states, next_states = self._shift(states, next_states, batch.shifts)
+        factors = batch.intensities
         y = tf.stop_gradient(self.targets(batch.rewards, next_states, batch.terminals,
-                                          batch.discounts))
+                                          batch.discounts, factors[:, 1]))
         loss, errors = tf.constant(0.0), tf.zeros_like(y)
-        states = self._prefix(states)
+        states = self._inputs(states, factors[:, 0])
         weights = batch.weights if self.config.replay == "prioritized" else None
         for _ in tf.range(self.config.epochs):
             with tf.GradientTape() as tape:
@@ -267,22 +290,30 @@ class DeepQNetwork:
 
     def reset_last_layers(self, count, seed=None):
         """The primacy-bias reset (Nikishin et al. 2022): the last `count` layers drawn afresh
-        from their initializers, their optimizer moments zeroed, a separate target given the
+        from their initializers, their optimizer moments zeroed; with reset_shrink < 1 every
+        other layer shrunk towards a fresh draw and perturbed by it (shrink and perturb, as
+        SR-SPR and BBF do to their encoders; its moments kept). A separate target is given the
         same weights. Returns the reset layers' names."""
         rng = np.random.default_rng(seed)
         reset = self._layers_to_reset(count)
-        for layer in reset:
+        shrink = self.config.reset_shrink
+        shrunk = [layer for layer in self.model.layers if layer not in reset and _redrawable(
+            layer)] if shrink < 1 else []
+        for layer in reset + shrunk:
             for variable, initializer in ((layer.kernel, layer.kernel_initializer),
                                           (layer.bias, layer.bias_initializer)):
                 settings = initializer.get_config()
                 if "seed" in settings:  # a random one (Zeros has no seed)
                     settings["seed"] = int(rng.integers(2 ** 31))
-                fresh = type(initializer).from_config(settings)
-                variable.assign(fresh(variable.shape, variable.dtype))
-                _zero_moments(self.optimizer, variable)
+                fresh = type(initializer).from_config(settings)(variable.shape, variable.dtype)
+                if layer in reset:
+                    variable.assign(fresh)
+                    _zero_moments(self.optimizer, variable)
+                else:
+                    variable.assign(shrink * variable + (1.0 - shrink) * fresh)
         if self.config.target_network and not self.target_is_online:
             for layer, twin in zip(self.model.layers, self.target_model.layers):
-                if layer in reset:
+                if layer in reset or layer in shrunk:
                     twin.set_weights(layer.get_weights())
         self.weights_updated()
         return [layer.name for layer in reset]
@@ -298,7 +329,7 @@ class DeepQNetwork:
                             f"with weights; set reset_layers to at most {len(groups)}")
         chosen = [layer for group in groups[:count] for layer in group]
         for layer in chosen:
-            if not hasattr(layer, "kernel_initializer") or getattr(layer, "bias", None) is None:
+            if not _redrawable(layer):
                 raise UserError(f"reset_layers={count} reaches layer {layer.name!r} "
                                 f"({type(layer).__name__}), which a reset cannot redraw: "
                                 f"set reset_layers lower")
@@ -333,6 +364,11 @@ class DeepQNetwork:
         if actor is not None:
             single_threaded_blas()
         return actor
+
+
+def _redrawable(layer):
+    """A layer a reset can draw afresh: a kernel and a bias, each with its initializer."""
+    return hasattr(layer, "kernel_initializer") and getattr(layer, "bias", None) is not None
 
 
 def _zero_moments(optimizer, variable):

@@ -14,6 +14,17 @@ def test_epsilon_decays_linearly_to_its_floor(tiny_config):
     assert agent.epsilon_at(2) == 0.5  # a pure function of the step count
 
 
+def test_epsilon_warmup_holds_the_start_value_then_decays_as_before(tiny_config):
+    """Dopamine's schedule: epsilon 1 for the warm-up steps, then the same linear decay."""
+    agent = make_agent(tiny_config.replace(epsilon=1.0, epsilon_decay=0.25, epsilon_min=0.1,
+                                           epsilon_warmup=3))
+    values = []
+    for _ in range(8):
+        agent.count_step()
+        values.append(agent.epsilon)
+    assert np.allclose(values, [1.0, 1.0, 1.0, 0.75, 0.5, 0.25, 0.1, 0.1])
+
+
 def test_thesis_schedule_reaches_the_floor_after_a_million_steps(tiny_config):
     from keras_dqn.presets import preset
     thesis = preset("thesis")

@@ -281,6 +281,56 @@ def test_a_reset_gives_a_separate_target_the_same_fresh_layers():
             assert same == (layer.name in ("value", "advantage")), layer.name
 
 
+def test_shrink_and_perturb_moves_the_other_layers_halfway_to_a_fresh_draw():
+    """reset_shrink=0.5: each layer outside the reset is 0.5 * itself + 0.5 * a fresh draw of
+    its initializer (its moments kept), the reset layers are drawn afresh as before, and a
+    separate target gets both."""
+    net = cnn_network(augment="none", reset_shrink=0.5, target_update_every=100)
+    net.train(cnn_batch(np.random.default_rng(0)))
+    layers = {layer.name: layer for layer in net.model.layers if layer.weights}
+    before = {name: layer.get_weights() for name, layer in layers.items()}
+    hidden = [layer for layer in layers.values() if type(layer).__name__ == "Dense"][0]
+    moments = slots(net, hidden)
+    plain = cnn_network(augment="none", target_update_every=100)
+    plain.model.set_weights(net.model.get_weights())
+    plain.reset_last_layers(1, seed=5)
+    assert sorted(net.reset_last_layers(1, seed=5)) == ["advantage", "value"]
+    for name in ("value", "advantage"):  # as without shrinking: the same seed, the same draw
+        assert all(np.array_equal(a, b) for a, b in zip(
+            layers[name].get_weights(), plain.model.get_layer(name).get_weights()))
+    for name, layer in layers.items():
+        if name in ("value", "advantage"):
+            continue
+        kernel, bias = layer.get_weights()
+        fresh = 2 * kernel - before[name][0]  # what was drawn, if it is halfway
+        assert np.allclose(bias, 0.5 * before[name][1], atol=1e-7), name  # fresh bias: zeros
+        assert not np.allclose(kernel, before[name][0]), name
+        initializer = layer.kernel_initializer  # the draw: its spread, not the old weights'
+        drawn = type(initializer).from_config(initializer.get_config())(kernel.shape).numpy()
+        assert fresh.std() == pytest.approx(drawn.std(), rel=0.2), name
+        assert abs(np.corrcoef(fresh.ravel(), before[name][0].ravel())[0, 1]) < 0.2, name
+    assert all(np.array_equal(a, b) for a, b in zip(moments, slots(net, hidden)))
+    for layer, twin in zip(net.model.layers, net.target_model.layers):
+        assert all(np.array_equal(a, b) for a, b in zip(layer.get_weights(),
+                                                        twin.get_weights())), layer.name
+
+
+def test_weight_decay_shrinks_every_weight_by_the_learning_rate_times_it():
+    """AdamW's decoupled decay: a step with weight_decay equals the step without it, less
+    learning_rate * weight_decay * the weights before it."""
+    decayed = cnn_network(augment="none", weight_decay=0.1, learning_rate=1e-3)
+    plain = cnn_network(augment="none", learning_rate=1e-3)
+    plain.model.set_weights(decayed.model.get_weights())
+    before = decayed.model.get_weights()
+    batch = cnn_batch(np.random.default_rng(0))
+    decayed.train(batch)
+    plain.train(batch)
+    for start, with_it, without in zip(before, decayed.model.get_weights(),
+                                       plain.model.get_weights()):
+        np.testing.assert_allclose(with_it, without - 1e-3 * 0.1 * start, atol=2e-7)
+    assert any(np.abs(1e-3 * 0.1 * w).max() > 1e-5 for w in before)  # a visible decay
+
+
 @pytest.mark.parametrize("thread", [False, True])
 def test_the_agent_resets_once_training_passes_each_multiple_of_reset_every(thread):
     """Also with the learner thread: a reset waits for the burst in flight, then redraws."""

@@ -69,6 +69,44 @@ def test_the_train_step_shifts_s_and_s_prime_by_their_own_moves():
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
 
 
+def test_the_intensity_jitter_scales_s_and_s_prime_by_their_own_factors():
+    """augment_intensity multiplies the frames as the first conv takes them, s by the batch's
+    first factor and s' by its second: the step's loss is the Huber loss between targets on
+    the scaled s' and Q-values on the scaled s; factors of 1 are a step without it."""
+    from keras_dqn import dqn
+    rng = np.random.default_rng(5)
+    states, actions, rewards, next_states, terminals = parts = batch(rng, 4)
+    factors = augmentation.draw_intensities(rng, 4, 0.05)
+    factors[0] = (1.1, 0.9)
+    jittered = DeepQNetwork(3, config=small(augment="none", augment_intensity=0.05))
+    plain = DeepQNetwork(3, config=small(augment="none"))
+    plain.model.set_weights(jittered.model.get_weights())
+    np.testing.assert_allclose(jittered._inputs(next_states, factors[:, 1]).numpy(),
+                               plain._inputs(next_states).numpy()
+                               * factors[:, 1, None, None, None], rtol=1e-6)
+    discounts = np.full(4, 0.99, np.float32)
+    y = jittered.targets(rewards, next_states, terminals, discounts, factors[:, 1])
+    q = dqn.chosen_q(jittered._online(jittered._inputs(states, factors[:, 0])), actions)
+    expected = float(jittered.loss_fn(y, q))
+    assert expected != pytest.approx(float(plain.loss_fn(
+        plain.targets(rewards, next_states, terminals, discounts),
+        dqn.chosen_q(plain._online(plain._inputs(states)), actions))), rel=1e-4)
+    fields = (*parts, discounts, np.zeros((4, 4), np.int32), np.ones(4, np.float32))
+    assert float(jittered.train((*fields, factors))[0]) == pytest.approx(expected, rel=1e-5)
+    neutral = DeepQNetwork(3, config=small(augment="none", augment_intensity=0.05))
+    neutral.model.set_weights(plain.model.get_weights())
+    np.testing.assert_allclose(neutral.train((*fields, np.ones((4, 2), np.float32))),
+                               plain.train(parts), rtol=1e-6)
+
+
+def test_the_intensity_factors_stay_within_two_standard_deviations():
+    factors = augmentation.draw_intensities(np.random.default_rng(6), 10_000, 0.05)
+    assert factors.shape == (10_000, 2) and factors.dtype == np.float32
+    assert factors.min() >= 0.9 - 1e-6 and factors.max() <= 1.1 + 1e-6
+    assert factors.std() == pytest.approx(0.05 * 0.98, rel=0.05)  # N(0, 1) clipped at 2
+    assert (factors == np.float32(1.1)).any() and (factors == np.float32(0.9)).any()
+
+
 def test_augment_none_is_the_identity_whatever_moves_are_given():
     rng = np.random.default_rng(2)
     parts = batch(rng, 4)
@@ -118,3 +156,26 @@ def test_augment_on_vector_states_is_refused_in_one_line():
     with pytest.raises(UserError, match="are float32 of shape \\(2, 4\\)"):  # stacked vectors
         DeepQNetwork(2, input_dimension=(2, 4), config=config.replace(frame_stack=2),
                      input_dtype="float32")
+
+
+def test_the_agent_draws_the_intensity_factors_only_when_they_are_on(monkeypatch):
+    """On: drawn from the agent's generator. Off: the neutral factor and no draw, so a run
+    without it draws what it drew before the setting existed."""
+    from keras_dqn import agent as agent_module
+    from keras_dqn.agent import Agent
+    draws = []
+    real = agent_module.draw_intensities
+    monkeypatch.setattr(agent_module, "draw_intensities",
+                        lambda *args: draws.append(args[1:]) or real(*args))
+
+    def sampled(**changes):
+        agent = Agent(3, config=small(n_step=1, **changes))
+        frames = np.random.default_rng(4).integers(0, 256, (30, 2, 36, 36), dtype=np.uint8)
+        for i in range(29):
+            agent.store_transition(frames[i], i % 3, 1.0, frames[i + 1], False)
+        return agent.sample_exp_batch(2)
+    on, again, off = (sampled(augment_intensity=0.05), sampled(augment_intensity=0.05),
+                      sampled())
+    assert on.intensities.shape == (8, 2) and not np.allclose(on.intensities, 1.0)
+    np.testing.assert_array_equal(on.intensities, again.intensities)  # the agent's generator
+    assert np.all(off.intensities == 1.0) and draws == [(8, 0.05)] * 2

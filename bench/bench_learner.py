@@ -53,6 +53,11 @@ VARIANTS = {
     "cartpole MLP (64-64, batch 64), float32": ("mlp", "float32", True, True, {}),
     "cartpole MLP, float32, tf.function binds NumPy arguments (before)":
         ("mlp", "float32", True, True, {"BENCH_POLY_CALL": "1"}),
+    # per gradient step of the preset's own burst: 128 minibatches in one XLA call
+    "cartpole_zoo MLP (256-256, batch 64, bursts of 128), float32": ("zoo_mlp", "float32", True,
+                                                                     False, {}),
+    "cartpole_zoo MLP, float32, 1 intra-op thread": ("zoo_mlp", "float32", True, False,
+                                                     {"BENCH_INTRA_OP": "1"}),
     "car CNN (batch 64), float32, transpose outside XLA (before)": ("car", "float32", True, False,
                                                                    {"BENCH_NO_XLA_PREFIX": "1"}),
     "thesis CNN, float32, transpose outside XLA (before)": ("thesis", "float32", True, False,
@@ -111,8 +116,9 @@ def build(network_name, precision, fused, double):
     from keras_dqn.network import DeepQNetwork, StepOptions
     options = StepOptions(fuse_update=fused, xla_prefix=not os.environ.get("BENCH_NO_XLA_PREFIX"),
                           call_traced=not os.environ.get("BENCH_POLY_CALL"))
-    if network_name == "mlp":
-        config = preset("cartpole").replace(precision=precision, seed=0)
+    if network_name.endswith("mlp"):
+        config = preset("cartpole_zoo" if network_name == "zoo_mlp" else "cartpole").replace(
+            precision=precision, seed=0)
         return DeepQNetwork(2, config=config, input_dimension=(4,), input_dtype="float32",
                             options=options)
     if network_name == "car":
@@ -139,7 +145,8 @@ def median_seconds(fn, calls, repeats=5):
 
 
 def warmed(name):
-    """The variant's network, a batch of random frames, and 5 train steps taken (traced)."""
+    """The variant's network, a batch of random frames (as many minibatches as the preset's
+    burst: `net.burst`), and 5 train calls taken (traced)."""
     import numpy as np
 
     from keras_dqn.batch import Batch
@@ -148,7 +155,8 @@ def warmed(name):
     building.quiet_tensorflow()
     net = build(network_name, precision, fused, double)
     rng = np.random.default_rng(0)
-    size = net.config.batch_size
+    net.burst = net.config.gradient_steps if network_name == "zoo_mlp" else 1
+    size = net.config.batch_size * net.burst
     states = rng.integers(0, 256, (2, size, *net.input_dimension))
     states = states.astype(net.input_dtype.as_numpy_dtype)
     batch = Batch.of((states[0], rng.integers(0, net.total_action, size),
@@ -158,7 +166,7 @@ def warmed(name):
         batch = batch._replace(discounts=np.full(size, 0.99 ** 10, np.float32),
                                shifts=rng.integers(-4, 5, (size, 4)).astype(np.int32))
     for _ in range(5):
-        net.train(batch)
+        net.train(batch, net.burst)
     return net, batch
 
 
@@ -176,10 +184,12 @@ def start_tensorflow(name):
     first imported (it reads them once), then its inter-op threads where the variant sets them."""
     from keras_dqn import building
     os.environ.update(VARIANTS[name][4])
-    building.choose_cpu_kernels("auto", VARIANTS[name][0] != "mlp")
+    building.choose_cpu_kernels("auto", not VARIANTS[name][0].endswith("mlp"))
     import tensorflow as tf
     if os.environ.get("BENCH_INTER_OP"):
         tf.config.threading.set_inter_op_parallelism_threads(int(os.environ["BENCH_INTER_OP"]))
+    if os.environ.get("BENCH_INTRA_OP"):
+        tf.config.threading.set_intra_op_parallelism_threads(int(os.environ["BENCH_INTRA_OP"]))
     return tf
 
 
@@ -190,7 +200,8 @@ def child(name):
     # online forward + backward (~3 forwards) + the target's (and Double DQN's online) on s';
     # a target synced every step is the online net, one forward on s'
     forwards = 5 if net.config.double_dqn and not net.target_is_online else 4
-    result = {"train": median_seconds(lambda: net.train(with_new_moves(batch)), 20),
+    step = median_seconds(lambda: net.train(with_new_moves(batch), net.burst), 20)
+    result = {"train": step / net.burst,  # per gradient step
               "flops": forwards * size * forward_flops(net.model), "precision": net.precision}
     if os.environ.get("BENCH_TRAIN_ONLY"):
         return print(json.dumps(result))
@@ -216,7 +227,8 @@ def profile(name, steps=20):
     tf.profiler.experimental.start(folder)
     began = time.perf_counter()
     for _ in range(steps):
-        net.train(batch)
+        net.train(batch, net.burst)
+    steps *= net.burst  # per gradient step
     wall = (time.perf_counter() - began) / steps
     tf.profiler.experimental.stop()
     space = xplane_pb2.XSpace()

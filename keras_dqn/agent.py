@@ -147,21 +147,38 @@ class Agent:
         """A Batch (batch.py) of `times` minibatches of batch_size transitions, drawn together
         (one vectorised draw): with n-step returns their discounts, with augment=shift the
         moves of s and s' (augmentation.py), with augment_intensity their brightness factors,
+        with anneal_steps the returns of the annealed horizon (`horizon`),
         with replay=prioritized their importance-sampling weights (the draw's ticket, to
         update their priorities, goes to `tickets`)."""
         config, count, weights = self.config, times * self.config.batch_size, None
+        horizon = self.horizon()
         if self.prioritized:
             parts, weights, ticket = self.memory.sample_prioritized(
-                count, self.priority_beta(), minibatches=times)
+                count, self.priority_beta(), minibatches=times, horizon=horizon)
             self.tickets.append(ticket)
         else:
-            parts = self.memory.sample(count)
+            parts = self.memory.sample(count, horizon)
         shifts = (draw_shifts(self.rng, count, config.augment_pad) if config.augment == "shift"
                   else None)
         intensities = (draw_intensities(self.rng, count, config.augment_intensity)
                        if config.augment_intensity else None)
-        return Batch.of(parts, config.discount_factor, shifts=shifts, weights=weights,
+        return Batch.of(parts, horizon[1], shifts=shifts, weights=weights,
                         intensities=intensities)
+
+    def horizon(self):
+        """(n, gamma) of the next burst's returns: n_step and discount_factor, or with
+        anneal_steps both annealed exponentially towards anneal_n_step and anneal_discount
+        over that many training steps, counted from the last reset (BBF, Schwarzer et al.
+        2023): n = n_step (anneal_n_step / n_step)^f, 1 - gamma likewise, f the fraction done."""
+        config = self.config
+        if not config.anneal_steps:
+            return config.n_step, config.discount_factor
+        trained = self.training_count % config.reset_every if config.reset_every else \
+            self.training_count
+        done = min(1.0, trained / config.anneal_steps)
+        n = round(config.n_step * (config.anneal_n_step / config.n_step) ** done)
+        rest = (1 - config.anneal_discount) / (1 - config.discount_factor)
+        return n, 1 - (1 - config.discount_factor) * rest ** done
 
     def priority_beta(self):
         """replay=prioritized's importance-sampling exponent: priority_beta rising linearly

@@ -125,6 +125,13 @@ class Config:
     gradient_steps: int = setting(1, kind=int, above=0, optional=True,
         what="gradient steps each time it learns; None = train_every of them")
     n_step: int = setting(1, "n-step returns from the replay memory", above=0)
+    anneal_steps: int = setting(0, minimum=0,
+        what="training steps over which the return's horizon falls from n_step to anneal_n_step "
+             "and its discount rises from discount_factor to anneal_discount, exponentially, "
+             "again after each reset (BBF: 10,000; 10 to 3, 0.97 to 0.997); 0 = off")
+    anneal_n_step: int = setting(3, above=0, what="anneal_steps: the horizon it ends at")
+    anneal_discount: float = setting(0.997, minimum=0, below=1,
+        what="anneal_steps: the discount it ends at")
     replay: str = setting("uniform", choices=("uniform", "prioritized"),
         what="uniform | prioritized: proportional prioritization (Schaul et al. 2016), one env")
     priority_alpha: float = setting(0.6, minimum=0,
@@ -250,6 +257,13 @@ class Config:
                             f"replay, which holds {per_env} (memory_size={self.memory_size}, "
                             f"num_envs={self.num_envs}); keep n_step at most {per_env // 2}, or "
                             f"raise memory_size")
+        if self.anneal_steps and self.anneal_n_step > self.n_step:
+            raise UserError(f"anneal_n_step={self.anneal_n_step} is above n_step={self.n_step}, "
+                            f"where the anneal starts (the replay keeps n_step rewards a "
+                            f"return): set anneal_n_step at most {self.n_step}")
+        if self.anneal_steps and self.discount_factor >= 1:
+            raise UserError("anneal_steps anneals 1 - discount_factor, which is 0 here: set "
+                            "discount_factor below 1")
         if self.learn_start > self.memory_size:
             raise UserError(f"learn_start={self.learn_start} is larger than memory_size="
                             f"{self.memory_size}: learning would never start")

@@ -142,37 +142,41 @@ class ReplayMemory:
         frames = self.frames[stacks]
         return frames[:, 0] if self.history == 1 else frames
 
-    def sample(self, batch_size):
+    def sample(self, batch_size, horizon=None):
         """(states, actions, rewards, next_states, terminals) as NumPy arrays; with n_step > 1
-        the rewards are n-step returns and a sixth array holds each one's discount gamma^k."""
-        return self.transitions_at(self.sample_indices(batch_size))
+        the rewards are n-step returns and a sixth array holds each one's discount gamma^k.
+        `horizon`, (n, gamma) with n <= n_step, sums n rewards instead (an annealed one)."""
+        return self.transitions_at(self.sample_indices(batch_size), horizon)
 
-    def transitions_at(self, idx):
+    def transitions_at(self, idx, horizon=None):
         """`sample`'s arrays for the transitions starting at slots `idx`."""
         if self.n_step > 1:
-            returns, next_idx, terminals, discounts = self.n_step_returns(idx)
+            returns, next_idx, terminals, discounts = self.n_step_returns(idx, *(horizon or ()))
             return (self.states(idx), self.actions[idx], returns, self.states(next_idx),
                     terminals.astype(np.float32), discounts)
         next_idx = (idx + 1) % self.capacity
         return (self.states(idx), self.actions[idx], self.rewards[idx], self.states(next_idx),
                 self.terminals[idx].astype(np.float32))
 
-    def n_step_returns(self, idx):
-        """Sum of up to n discounted rewards from each slot, stopping at a terminal step or at
-        the episode's last frame (a truncation bootstraps from it); returns (returns, index of
-        the state to bootstrap from, terminal, gamma^k for k steps summed). Sampled slots never
-        stop at the newest frame of an open episode: those wait (`_sampleable`)."""
+    def n_step_returns(self, idx, n=None, gamma=None):
+        """Sum of up to n (n_step) discounted rewards from each slot, stopping at a terminal
+        step or at the episode's last frame (a truncation bootstraps from it); returns
+        (returns, index of the state to bootstrap from, terminal, gamma^k for k steps summed).
+        Sampled slots never stop at the newest frame of an open episode: those wait
+        (`_sampleable`, for n_step, which no smaller n outruns)."""
+        n = self.n_step if n is None else min(int(n), self.n_step)
+        gamma = self.gamma if gamma is None else float(gamma)
         returns = np.zeros(idx.shape, np.float32)
         discounts = np.ones(idx.shape, np.float32)
         terminal = np.zeros(idx.shape, np.bool_)
         alive = np.ones(idx.shape, np.bool_)
         last = idx.copy()
-        for j in range(self.n_step):
+        for j in range(n):
             slot = (idx + j) % self.capacity
             returns += np.where(alive, discounts * self.rewards[slot], 0.0).astype(np.float32)
             last = np.where(alive, slot, last)
             terminal |= alive & self.terminals[slot]
-            discounts = np.where(alive, discounts * self.gamma, discounts).astype(np.float32)
+            discounts = np.where(alive, discounts * gamma, discounts).astype(np.float32)
             alive &= ~self.terminals[slot] & self.valid[(slot + 1) % self.capacity]
         return returns, (last + 1) % self.capacity, terminal, discounts
 
@@ -270,10 +274,10 @@ class MultiLaneMemory:
     def episode_open(self):
         return any(lane.episode_open for lane in self.lanes)
 
-    def sample(self, batch_size):
+    def sample(self, batch_size, horizon=None):
         sizes = np.array([len(lane) for lane in self.lanes], dtype=np.float64)
         counts = self.rng.multinomial(batch_size, sizes / sizes.sum())
-        parts = [lane.sample(int(n)) for lane, n in zip(self.lanes, counts) if n]
+        parts = [lane.sample(int(n), horizon) for lane, n in zip(self.lanes, counts) if n]
         order = self.rng.permutation(batch_size)  # a burst's minibatches mix the lanes
         return tuple(np.concatenate(arrays)[order] for arrays in zip(*parts))
 
@@ -341,7 +345,7 @@ class PrioritizedReplayMemory(ReplayMemory):
             self.tree.set(completed, np.where(self._sampleable(completed), self.max_priority, 0.0))
         return completed
 
-    def sample_prioritized(self, batch_size, beta, minibatches=1):
+    def sample_prioritized(self, batch_size, beta, minibatches=1, horizon=None):
         """(`sample`'s arrays, importance-sampling weights, a ticket for `update_priorities`)
         for `minibatches` minibatches of batch_size / minibatches, one after the other. Each
         minibatch takes one draw in each of its equal strata of the priority mass (Schaul's)
@@ -354,7 +358,7 @@ class PrioritizedReplayMemory(ReplayMemory):
         probabilities = self.tree.leaves(idx) / self.tree.total
         weights = ((len(self) * probabilities) ** -beta).reshape(minibatches, size)
         weights /= weights.max(axis=1, keepdims=True)
-        return (self.transitions_at(idx), weights.ravel().astype(np.float32),
+        return (self.transitions_at(idx, horizon), weights.ravel().astype(np.float32),
                 (idx, self.writes))
 
     def probabilities(self, idx):

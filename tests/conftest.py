@@ -151,6 +151,21 @@ def make_agent(config):
                  epsilon_decay=config.epsilon_decay, config=config, frame_dtype=np.float32)
 
 
+def filled_agent(config, count=20):
+    """An Agent on 4-float states and 2 actions (memory 64, batch 4) holding `count` random
+    transitions, reward 1, none terminal."""
+    import numpy as np
+
+    from keras_dqn.agent import Agent
+    agent = Agent(2, input_dimension=(4,), memory_size=64, batch_size=4, config=config,
+                  frame_dtype=np.float32)
+    rng = np.random.default_rng(0)
+    for i in range(count):
+        agent.store_transition(rng.standard_normal(4).astype(np.float32), i % 2, 1.0,
+                               rng.standard_normal(4).astype(np.float32), False)
+    return agent
+
+
 def trained_agent(config, steps=40):
     """`make_agent`'s agent after `steps` stored transitions, learning as they come."""
     import numpy as np

@@ -11,6 +11,7 @@ from keras_dqn.agent import Agent
 from keras_dqn.presets import preset
 from keras_dqn.network import DeepQNetwork
 from keras_dqn.replay_memory import ReplayMemory
+from tests.conftest import filled_agent
 
 GAMMA = 0.9
 ONLINE = np.array([[1.0, 0.0, 2.0], [0.0, 3.0, 1.0]])  # Q(s) = s @ W
@@ -336,12 +337,7 @@ def test_the_agent_resets_once_training_passes_each_multiple_of_reset_every(thre
     """Also with the learner thread: a reset waits for the burst in flight, then redraws."""
     config = preset("cartpole").replace(hidden_units=(4,), reset_every=3, seed=0,
                                         learner_thread=thread)
-    agent = Agent(2, input_dimension=(4,), memory_size=64, batch_size=4, config=config,
-                  frame_dtype=np.float32)
-    rng = np.random.default_rng(0)
-    for i in range(20):
-        agent.store_transition(rng.standard_normal(4).astype(np.float32), i % 2, 1.0,
-                               rng.standard_normal(4).astype(np.float32), False)
+    agent = filled_agent(config)
     reset_at, real = [], agent.networks.reset_last_layers
     agent.networks.reset_last_layers = lambda count, seed: (
         reset_at.append((agent.training_count, count, seed)), real(count, seed))[1]

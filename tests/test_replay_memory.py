@@ -253,3 +253,20 @@ def test_each_lane_holds_back_its_own_newest_transitions():
     np.testing.assert_array_equal(returns, states[:, 0] + 1 + (states[:, 0] + 2) / 2
                                   + (states[:, 0] + 3) / 4)
     np.testing.assert_array_equal(next_states, states + 3)
+
+
+def test_a_shorter_horizon_sums_fewer_rewards_as_a_memory_built_for_it_would():
+    """anneal_steps samples a memory built for n_step with a smaller n and another gamma: the
+    returns, discounts, terminals and bootstrap states of a memory built for that n and gamma."""
+    long, short = n_step_memory(n_step=5, gamma=0.9), n_step_memory(n_step=2, gamma=0.5)
+    for mem in (long, short):
+        mem.start_episode(np.array([0.0], np.float32))
+        for value in range(1, 10):
+            step(mem, value, value, terminal=value == 6, episode_end=False)
+    slots = [0, 1, 2, 3, 4, 5, 6]
+    got = long.transitions_at(np.array(slots), (2, 0.5))
+    for a, b in zip(got, short.transitions_at(np.array(slots))):
+        np.testing.assert_array_equal(a, b)
+    assert got[2].tolist() == [1 + 1, 2 + 1.5, 3 + 2, 4 + 2.5, 5 + 3, 6, 7 + 4]
+    assert long.transitions_at(np.array([0]))[2].tolist() == pytest.approx(
+        [sum(0.9 ** k * (k + 1) for k in range(5))])  # its own n and gamma when none is given

@@ -251,10 +251,13 @@ def profile(name, steps=20):
 
 
 def matmul_rates():
-    """GFLOP/s of a dense 2048x2048 matmul in float32 and bfloat16 (median of 20)."""
+    """GFLOP/s of a dense 2048x2048 matmul in float32, and in bfloat16 where the CPU has
+    bfloat16 units (without them TensorFlow emulates it, minutes a product); median of 20."""
     import tensorflow as tf
-    n, rates = 2048, {}
-    for dtype in ("float32", "bfloat16"):
+
+    from keras_dqn.precision import has_bfloat16
+    n, rates = 2048, {"bfloat16": None}
+    for dtype in ("float32", "bfloat16") if has_bfloat16() else ("float32",):
         a = tf.cast(tf.random.normal((n, n)), dtype)
         product = tf.function(lambda x: tf.matmul(x, x))
         product(a).numpy()
@@ -290,6 +293,12 @@ def main():
     rates, results = [], {name: [] for name in chosen}
     for round_ in range(args.rounds):
         rates.append(run_child("--matmul"))
+        if rates[0]["bfloat16"] is None and round_ == 0:
+            skipped = [name for name in chosen if "bfloat16" in name]
+            if skipped:
+                print(f"skipped, the CPU has no bfloat16 units: {'; '.join(skipped)}", flush=True)
+            chosen = [name for name in chosen if name not in skipped]
+            results = {name: results[name] for name in chosen}
         names = chosen if round_ % 2 == 0 else chosen[::-1]
         for name in names:
             results[name].append(run_child("--child", name, env=VARIANTS[name][4]))
@@ -298,9 +307,11 @@ def main():
 
 
 def plugin(rates, results, rounds):
-    rate = {k: statistics.median(r[k] for r in rates) for k in ("float32", "bfloat16")}
-    print(f"\ndense 2048^2 matmul: {rate['float32']:.0f} GFLOP/s float32, "
-          f"{rate['bfloat16']:.0f} GFLOP/s bfloat16 ({os.cpu_count()} CPUs; medians of {rounds})")
+    rate = {k: statistics.median(r[k] for r in rates) if rates[0][k] else None
+            for k in ("float32", "bfloat16")}
+    bfloat16 = f"{rate['bfloat16']:.0f} GFLOP/s" if rate["bfloat16"] else "no units for it"
+    print(f"\ndense 2048^2 matmul: {rate['float32']:.0f} GFLOP/s float32, bfloat16 {bfloat16} "
+          f"({os.cpu_count()} CPUs; medians of {rounds})")
     print("| variant | GFLOP per step | train step (ms) | at matmul rate (ms) | of the limit "
           "| forward, TF (ms) | forward, NumPy actor (ms) |")
     print("|---|---|---|---|---|---|---|")

@@ -213,6 +213,13 @@ def child(name):
     print(json.dumps(result))
 
 
+def needs_bfloat16(name):
+    """Whether a variant trains in bfloat16 or asks oneDNN for it: without the CPU's bfloat16
+    units the one is emulated (minutes a step) and the other a float32 row under its name."""
+    _, precision, _, _, env = VARIANTS[name]
+    return "bfloat16" in precision or env.get("ONEDNN_DEFAULT_FPMATH_MODE") == "BF16"
+
+
 def profile(name, steps=20):
     """Where one train step's time goes: TensorFlow's profiler over `steps` steps, the kernel
     time of each op type per step (two threads run kernels side by side, so the sum exceeds the
@@ -221,6 +228,10 @@ def profile(name, steps=20):
     import glob
     import tempfile
     tf = start_tensorflow(name)
+    from keras_dqn.precision import has_bfloat16
+    if needs_bfloat16(name) and not has_bfloat16():
+        raise SystemExit(f"{name!r} needs bfloat16 units, which this CPU lacks: profile a "
+                         f"float32 variant")
     from tensorflow.tsl.profiler.protobuf import xplane_pb2
     net, batch = warmed(name)
     folder = tempfile.mkdtemp()
@@ -294,11 +305,13 @@ def main():
     for round_ in range(args.rounds):
         rates.append(run_child("--matmul"))
         if rates[0]["bfloat16"] is None and round_ == 0:
-            skipped = [name for name in chosen if "bfloat16" in name]
+            skipped = [name for name in chosen if needs_bfloat16(name)]
             if skipped:
                 print(f"skipped, the CPU has no bfloat16 units: {'; '.join(skipped)}", flush=True)
             chosen = [name for name in chosen if name not in skipped]
             results = {name: results[name] for name in chosen}
+            if not chosen:
+                return print("no variant left to time")
         names = chosen if round_ % 2 == 0 else chosen[::-1]
         for name in names:
             results[name].append(run_child("--child", name, env=VARIANTS[name][4]))

@@ -128,7 +128,8 @@ class Config:
     anneal_steps: int = setting(0, minimum=0,
         what="training steps over which the return's horizon falls from n_step to anneal_n_step "
              "and its discount rises from discount_factor to anneal_discount, exponentially, "
-             "again after each reset (BBF: 10,000; 10 to 3, 0.97 to 0.997); 0 = off")
+             "again from each multiple of reset_every (BBF: 10,000; 10 to 3, 0.97 to 0.997); "
+             "0 = off")
     anneal_n_step: int = setting(3, above=0, what="anneal_steps: the horizon it ends at")
     anneal_discount: float = setting(0.997, minimum=0, below=1,
         what="anneal_steps: the discount it ends at")
@@ -259,11 +260,11 @@ class Config:
                             f"raise memory_size")
         if self.anneal_steps and self.anneal_n_step > self.n_step:
             raise UserError(f"anneal_n_step={self.anneal_n_step} is above n_step={self.n_step}, "
-                            f"where the anneal starts (the replay keeps n_step rewards a "
-                            f"return): set anneal_n_step at most {self.n_step}")
+                            f"where the anneal starts: raise n_step (BBF: 10) or set "
+                            f"anneal_n_step at most {self.n_step}")
         if self.anneal_steps and self.discount_factor >= 1:
-            raise UserError("anneal_steps anneals 1 - discount_factor, which is 0 here: set "
-                            "discount_factor below 1")
+            raise UserError(f"anneal_steps anneals 1 - discount_factor, which is 0 at "
+                            f"discount_factor={self.discount_factor}: set it below 1")
         if self.learn_start > self.memory_size:
             raise UserError(f"learn_start={self.learn_start} is larger than memory_size="
                             f"{self.memory_size}: learning would never start")

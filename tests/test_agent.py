@@ -99,11 +99,12 @@ def test_the_annealed_horizon_falls_from_n_step_and_its_discount_rises_as_bbf_an
         anneal_discount=0.997, seed=0, precision="float32", learner_thread=False)
     agent = Agent(3, config=config)
     at = {}
-    for trained in (0, 50, 100, 400):
+    for trained in (0, 10, 50, 100, 400):
         agent.training_count = trained
         at[trained] = agent.horizon()
     assert at[0] == (10, pytest.approx(0.97)) and at[100] == at[400] == (3, pytest.approx(0.997))
     assert at[50] == (5, pytest.approx(1 - 0.03 * 0.1 ** 0.5))  # round(5.48)
+    assert at[10] == (9, pytest.approx(1 - 0.03 * 0.1 ** 0.1))  # round(8.87), not int's 8
     agent = Agent(3, config=config.replace(reset_every=120))
     agent.training_count = 170  # 50 past the reset at 120
     assert agent.horizon() == at[50]
@@ -129,6 +130,6 @@ def test_a_one_step_return_takes_the_annealed_discount_and_bad_anneals_are_refus
     assert agent.sample_exp_batch().discounts == pytest.approx([0.997] * 4)
     with pytest.raises(UserError, match="anneal_n_step=4 is above n_step=3"):
         config.replace(n_step=3, anneal_n_step=4).validate()
-    with pytest.raises(UserError, match="set discount_factor below 1"):
+    with pytest.raises(UserError, match="0 at discount_factor=1.0: set it below 1"):
         config.replace(discount_factor=1.0).validate()
     config.replace(n_step=3, anneal_n_step=4, anneal_steps=0).validate()  # off: not checked

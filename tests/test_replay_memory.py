@@ -270,3 +270,25 @@ def test_a_shorter_horizon_sums_fewer_rewards_as_a_memory_built_for_it_would():
     assert got[2].tolist() == [1 + 1, 2 + 1.5, 3 + 2, 4 + 2.5, 5 + 3, 6, 7 + 4]
     assert long.transitions_at(np.array([0]))[2].tolist() == pytest.approx(
         [sum(0.9 ** k * (k + 1) for k in range(5))])  # its own n and gamma when none is given
+
+
+@pytest.mark.parametrize("kind", ["lanes", "prioritized"])
+def test_the_lanes_and_prioritized_replay_sample_the_horizon_they_are_given(kind):
+    """A long episode of reward 1: a horizon (2, 0.5) sums 1 + 0.5 with discount 0.25, where
+    the memory's own (5, 0.9) would sum five rewards."""
+    from keras_dqn.replay_memory import MultiLaneMemory, PrioritizedReplayMemory
+    if kind == "lanes":
+        mem = MultiLaneMemory(64, (1,), np.float32, 1, np.random.default_rng(0), 2, 5, 0.9)
+        lanes = mem.lanes
+    else:
+        mem = n_step_memory(capacity=32, n_step=5, gamma=0.9, kind=PrioritizedReplayMemory)
+        lanes = [mem]
+    for lane in lanes:
+        lane.start_episode(np.array([0.0], np.float32))
+        for value in range(1, 20):
+            step(lane, 1.0, value)
+    parts = (mem.sample(16, (2, 0.5)) if kind == "lanes"
+             else mem.sample_prioritized(16, 0.4, horizon=(2, 0.5))[0])
+    assert set(parts[2].tolist()) == {1.5} and set(parts[5].tolist()) == {0.25}
+    own = mem.sample(16) if kind == "lanes" else mem.sample_prioritized(16, 0.4)[0]
+    np.testing.assert_allclose(own[5], 0.9 ** 5, rtol=1e-6)

@@ -1,0 +1,160 @@
+"""Issue 41's lever screening: each variant of a preset on each seed at one budget, run one
+after another, each run resumed from its checkpoint when a stop (Ctrl-C, SIGTERM, the end of a
+session) cut it short, then each variant's seeds reported as seeds_summary.py does (each seed's
+final test, the mean, the median, the interquartile mean with a 95 % bootstrap interval).
+
+    python bench/screen_levers.py --config atari100k --steps 50000 --seeds 0 1 2 \\
+        --variant base= --variant dopamine="epsilon_warmup=1600 augment_intensity=0.05"
+    # the same command again goes on where it stopped; --report prints the table, runs nothing
+
+A variant is NAME=SETTINGS, SETTINGS the `--set KEY=VALUE` items of its runs (none: the preset
+as it is). Each run is `main.py --config C --seed S --run-dir OUT/NAME/seed_S --json --set
+max_steps=STEPS checkpoint_every=K ...`, its --json output in OUT/NAME/seed_S.json; a run whose
+last output holds a complete final test is done, one with a checkpoint is resumed (`--load`),
+and a folder with neither (a run killed before its first checkpoint) is moved aside, not
+deleted, and the run starts again.
+"""
+import argparse
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import seeds_summary  # noqa: E402
+
+MAIN = HERE.parent / "main.py"
+
+
+def variant(text):
+    name, sep, settings = text.partition("=")
+    if not sep or not name or "/" in name or not all("=" in item for item in settings.split()):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give NAME=SETTINGS, e.g. base= or warm=\"epsilon_warmup=1600\"")
+    return name, settings.split()
+
+
+def parse(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", default="atari100k", help="the preset every run starts from")
+    parser.add_argument("--steps", type=int, default=50_000, help="each run's budget (agent steps)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--variant", type=variant, action="append", dest="variants",
+                        metavar="NAME=SETTINGS", help="repeat for each variant")
+    parser.add_argument("--common", default="", metavar="SETTINGS",
+                        help="--set items every run takes (e.g. final_eval_episodes=10)")
+    parser.add_argument("--checkpoint-every", type=int, default=10_000,
+                        help="agent steps between checkpoints, the most a killed run loses")
+    parser.add_argument("--out", type=Path, default=HERE / "out" / "screen")
+    parser.add_argument("--report", action="store_true", help="the table only; run nothing")
+    args = parser.parse_args(argv)
+    if not args.variants:
+        parser.error("name at least one --variant NAME=SETTINGS (base= is the preset as it is)")
+    if len({name for name, _ in args.variants}) < len(args.variants):
+        parser.error("two variants share a name: give each its own")
+    if args.steps <= 0 or args.checkpoint_every <= 0:
+        parser.error("--steps and --checkpoint-every must be positive")
+    return args
+
+
+def result(out_file):
+    """The run's final test from its last --json output, or None while it is not done."""
+    try:
+        lines = out_file.read_text().strip().splitlines()
+        summary = json.loads(lines[-1]) if lines else None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    test = summary.get("final_eval") if isinstance(summary, dict) else None
+    return test if test and test.get("complete") else None
+
+
+def command(args, name, settings, seed):
+    """The next invocation of one run: None when it is done."""
+    run_dir, out_file = args.out / name / f"seed_{seed}", args.out / name / f"seed_{seed}.json"
+    if result(out_file):
+        return None
+    if (run_dir / "checkpoint.h5").exists():
+        return [sys.executable, str(MAIN), "--load", str(run_dir / "checkpoint.h5"), "--json"]
+    if run_dir.exists():
+        aside = next(run_dir.with_name(f"{run_dir.name}.lost-{i}") for i in range(1, 10_000)
+                     if not run_dir.with_name(f"{run_dir.name}.lost-{i}").exists())
+        run_dir.rename(aside)
+        print(f"{run_dir}: no checkpoint (killed before its first); moved to {aside.name}, "
+              f"starting it again", flush=True)
+    return [sys.executable, str(MAIN), "--config", args.config, "--seed", str(seed),
+            "--run-dir", str(run_dir), "--json", "--set", f"max_steps={args.steps}",
+            f"checkpoint_every={args.checkpoint_every}", *args.common.split(), *settings]
+
+
+class Stop:
+    """Ctrl-C or SIGTERM: passed on to the run in progress (which checkpoints), then no more."""
+
+    def __init__(self):
+        self.asked, self.child = False, None
+        signal.signal(signal.SIGINT, self)
+        signal.signal(signal.SIGTERM, self)
+
+    def __call__(self, signum, frame):
+        self.asked = True
+        if self.child is not None and self.child.poll() is None:
+            self.child.send_signal(signal.SIGTERM)
+
+
+def run_all(args):
+    stop = Stop()
+    for seed in args.seeds:  # seed-major: a stopped screening has every variant on its seeds
+        for name, settings in args.variants:
+            argv = command(args, name, settings, seed)
+            if argv is None:
+                continue
+            if stop.asked:
+                return 130
+            out_file = args.out / name / f"seed_{seed}.json"
+            out_file.parent.mkdir(parents=True, exist_ok=True)
+            print(f"{name}, seed {seed}: {' '.join(argv[1:])}", flush=True)
+            with open(out_file, "w") as out:
+                # its own session: a terminal's Ctrl-C reaches the run once, through Stop
+                stop.child = subprocess.Popen(argv, stdout=out, start_new_session=True)
+                code = stop.child.wait()
+            if code == 2:
+                print(f"{name}, seed {seed}: main.py refused its settings (above); fix the "
+                      f"variant", file=sys.stderr)
+                return 2
+            if stop.asked or code:
+                print(f"stopped ({name}, seed {seed}, exit {code}): run the same command again "
+                      f"to go on", file=sys.stderr)
+                return 130 if stop.asked else 1
+    return 0
+
+
+def report(args):
+    print(f"{args.config}, {args.steps:,} agent steps, seeds {' '.join(map(str, args.seeds))}")
+    for name, settings in args.variants:
+        done = {seed: result(args.out / name / f"seed_{seed}.json") for seed in args.seeds}
+        tests = {seed: test for seed, test in done.items() if test}
+        each = ", ".join(f"{test['mean']:.1f} ± {test['std']:.1f} (seed {seed})"
+                         for seed, test in tests.items())
+        pending = [str(seed) for seed, test in done.items() if not test]
+        line = f"{name} [{' '.join(settings) or 'the preset'}]: {each or 'no seed done'}"
+        if len(tests) > 1:
+            means = np.array([test["mean"] for test in tests.values()])
+            low, high = seeds_summary.bootstrap(means, seeds_summary.iqm)
+            line += (f"; {len(means)} seeds: mean {means.mean():.1f}, median "
+                     f"{np.median(means):.1f}, IQM {seeds_summary.iqm(means):.1f} "
+                     f"(95 % bootstrap {low:.1f} to {high:.1f})")
+        print(line + (f"; not done: seed {', '.join(pending)}" if pending else ""))
+
+
+def main(argv=None):
+    args = parse(argv)
+    code = 0 if args.report else run_all(args)
+    report(args)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

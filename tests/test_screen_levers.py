@@ -1,0 +1,50 @@
+"""bench/screen_levers.py: every variant on every seed to its final test, a run resumed from
+its checkpoint rather than started again, a folder without one moved aside, never deleted."""
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "bench"))
+import screen_levers  # noqa: E402
+
+
+def screen(out, *args):
+    return subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "screen_levers.py"), "--config", "cartpole",
+         "--steps", "300", "--checkpoint-every", "100", "--out", str(out),
+         "--common", "final_eval_episodes=2 learn_start=50", *args],
+        capture_output=True, text=True, timeout=600)
+
+
+def test_each_seed_runs_to_its_test_and_a_second_call_resumes_only_what_is_not_done(tmp_path):
+    done = screen(tmp_path, "--seeds", "0", "1", "--variant", "base=")
+    assert done.returncode == 0, done.stderr
+    first = screen_levers.result(tmp_path / "base" / "seed_0.json")
+    assert first["episodes"] == 2 and screen_levers.result(tmp_path / "base" / "seed_1.json")
+    assert "base [the preset]: " in done.stdout and "2 seeds: mean" in done.stdout
+    (tmp_path / "base" / "seed_0.json").write_text(  # as if its test had been cut short
+        '{"final_eval": {"mean": 1.0, "std": 0.0, "episodes": 1, "complete": false}}\n')
+    (tmp_path / "lr" / "seed_0").mkdir(parents=True)  # a run killed before its checkpoint
+    (tmp_path / "lr" / "seed_0" / "log.csv").write_text("episode\n")
+    again = screen(tmp_path, "--seeds", "0", "--variant", "base=",
+                   "--variant", "lr=learning_rate=0.002")
+    assert again.returncode == 0, again.stderr
+    runs = [line for line in again.stdout.splitlines() if "main.py" in line]
+    assert len(runs) == 2 and "--load" in runs[0] and "--config cartpole" in runs[1]
+    assert screen_levers.result(tmp_path / "base" / "seed_0.json")["mean"] == first["mean"]
+    assert (tmp_path / "lr" / "seed_0.lost-1" / "log.csv").read_text() == "episode\n"
+    assert "learning_rate=0.002" in runs[1] and screen_levers.result(
+        tmp_path / "lr" / "seed_0.json")
+    report = screen(tmp_path, "--seeds", "0", "1", "--variant", "lr=learning_rate=0.002",
+                    "--report")
+    assert "main.py" not in report.stdout and "not done: seed 1" in report.stdout
+
+
+@pytest.mark.parametrize("bad", ["base", "=x=1", "a/b=", "x=learning_rate"])
+def test_a_variant_that_is_not_name_equals_settings_is_one_line(tmp_path, bad):
+    done = screen(tmp_path, "--variant", bad)
+    assert done.returncode == 2 and "NAME=SETTINGS" in done.stderr
+    assert "Traceback" not in done.stderr and not any(tmp_path.iterdir())

@@ -45,6 +45,9 @@ def parse(argv=None):
                         help="TensorFlow's oneDNN kernels for the train steps and the loops, "
                              "one choice for all the presets; auto: what a run of a CNN preset "
                              "gets (cpu_kernels=auto: on for the CNNs on x86) if any is one")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", dest="settings",
+                        help="settings changed in every preset, its train step and its loop "
+                             "alike (e.g. conv_padding=valid)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (the test)")
     parser.add_argument("--json", action="store_true", help="last stdout line: JSON")
     return parser.parse_args(argv)
@@ -108,18 +111,20 @@ def step_flops(forward, config, target_is_online):
     return config.batch_size * forward * (next_passes + 3 * config.epochs), next_passes
 
 
-def preset_config(name):
+def preset_config(name, settings=()):
+    """The preset, with --set's changes as main.py applies them."""
     from keras_dqn.car_racing.settings import PRESETS as CAR
+    from keras_dqn.overrides import apply_overrides
     from keras_dqn.presets import preset
-    return CAR[name] if name in CAR else preset(name)
+    return apply_overrides(CAR[name] if name in CAR else preset(name), list(settings))
 
 
-def build(name):
+def build(name, settings=()):
     """The preset's network: the car report's CNN, an MLP shaped by its Gymnasium env, or the
     thesis CNN with Ms. Pac-Man's 9 actions (ALE presets)."""
     from keras_dqn import car_racing
     from keras_dqn.network import DeepQNetwork
-    config = preset_config(name).replace(seed=0)
+    config = preset_config(name, settings).replace(seed=0)
     if config.PLUGIN == "car_racing":
         return DeepQNetwork(config.car_actions, config=config,
                             builders={"car_cnn": car_racing.car_cnn})
@@ -164,7 +169,8 @@ def loop_changes(config, args):
 
 def run_loop(name, config, args):
     """(main.py's JSON summary, the --set changes) of `--steps` agent steps, or an error."""
-    changes = loop_changes(config, args)
+    changes = {**loop_changes(config, args),
+               **dict(item.split("=", 1) for item in args.settings)}  # --set's win
     with tempfile.TemporaryDirectory() as folder:
         command = [sys.executable, str(ROOT / "main.py"), "--config", name, "--steps",
                    str(args.steps), "--seed", "0", "--json", "--run-dir", f"{folder}/run",
@@ -179,7 +185,7 @@ def run_loop(name, config, args):
 
 def measure(name, rates, args):
     """One preset's row: the counted FLOPs, the train step and the loop against the limit."""
-    net = build(name)
+    net = build(name, args.settings)
     config, forward = net.config, sum(flops for _, flops in layer_flops(net.model))
     flops, next_passes = step_flops(forward, config, net.target_is_online)
     rate = rates.get("bfloat16" if "bfloat16" in net.precision else "float32")
@@ -219,14 +225,14 @@ def print_table(rows):
               + (f"; FAILED: {row['loop_error']}" if "loop_error" in row else ""))
 
 
-def choose_kernels(onednn, presets):
+def choose_kernels(onednn, presets, settings=()):
     """TF_ENABLE_ONEDNN_OPTS for the train steps measured here, read once when TensorFlow is
     imported; the loops (main.py, subprocesses) inherit it. auto: what a run of a CNN preset
     gets on this CPU (cpu_kernels=auto), if any of `presets` is one."""
     if onednn == "auto":
         from keras_dqn import building, plugin
         from keras_dqn.main import PLUGINS
-        configs = [preset_config(name) for name in presets]
+        configs = [preset_config(name, settings) for name in presets]
         building.choose_cpu_kernels("auto", any(
             building.onednn_trains_faster(c, plugin.find(c.PLUGIN, PLUGINS)) for c in configs))
     else:
@@ -236,13 +242,14 @@ def choose_kernels(onednn, presets):
 def main(argv=None):
     args = parse(argv)
     from keras_dqn.errors import UserError
-    try:  # an unknown preset is one line, before anything is measured
+    try:  # an unknown preset or setting is one line, before anything is measured
         for name in args.presets:
             preset_config(name)
+            preset_config(name, args.settings).validate()
     except UserError as error:
-        print(f"error: --presets: {error}", file=sys.stderr)
+        print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
-    choose_kernels(args.onednn, args.presets)
+    choose_kernels(args.onednn, args.presets, args.settings)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     from keras_dqn.precision import cpu_flags, cpu_kernels, has_bfloat16
     import tensorflow as tf
@@ -256,7 +263,8 @@ def main(argv=None):
     rates = matmul_rates(tf, sizes, args.repeats, has_bfloat16())
     print(f"best matmul {'/'.join(map(str, sizes))}^2 of {args.repeats}, GFLOP/s: "
           + ", ".join(f"{key} {value:.1f}" for key, value in rates.items()))
-    print(COUNTED)
+    print(COUNTED + (f" Every preset with --set {' '.join(args.settings)}."
+                     if args.settings else ""))
     rows = {name: measure(name, rates, args) for name in args.presets}
     print_table(rows)
     if args.json:

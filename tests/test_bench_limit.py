@@ -52,17 +52,26 @@ def test_train_steps_are_the_quoted_ones():
     assert bench_limit.step_flops(1, no_target, False) == (32 * 4, 1)
 
 
-def test_a_quick_run_reports_positive_finite_fractions():
-    done = subprocess.run(
+def quick(*args):
+    return subprocess.run(
         [sys.executable, str(ROOT / "bench" / "bench_limit.py"), "--presets", "cartpole",
          "--quick", "--steps", "150", "--learn-start", "64", "--repeats", "2", "--calls", "3",
-         "--json"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+         "--json", *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
+
+
+@pytest.mark.parametrize("settings, layers", [
+    ([], CARTPOLE_LAYERS),
+    (["--set", "hidden_units=16,16"], [2 * 4 * 16, 2 * 16 * 16, 2 * 16 * 2]),  # step and loop
+])
+def test_a_quick_run_reports_positive_finite_fractions(settings, layers):
+    done = quick(*settings)
     assert done.returncode == 0, done.stderr[-2000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert result["matmul_gflops"]["float32"] > 0 and result["presets"]["cartpole"]
     row = result["presets"]["cartpole"]
     assert "loop_error" not in row, row["loop_error"]
-    assert row["step_gflop"] == pytest.approx(64 * sum(CARTPOLE_LAYERS) * 5 / 1e9)
+    assert row["step_gflop"] == pytest.approx(64 * sum(layers) * 5 / 1e9)
+    assert row["loop_changes"].get("hidden_units") == ("16,16" if settings else None)
     for key in ("train_fraction", "loop_fraction", "loop_fraction_done", "steps_per_s"):
         assert row[key] > 0 and math.isfinite(row[key]), key
 
@@ -100,3 +109,9 @@ def test_both_benches_choose_the_kernels_before_tensorflow_is_imported():
     assert done.returncode == 0, done.stderr[-2000:]
     imported, got, expected = done.stdout.split()[-3:]
     assert imported == "False" and got == expected
+
+
+def test_a_bad_setting_is_one_line_before_anything_is_measured():
+    done = quick("--set", "hidden_units=wide")
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.strip() == "error: --set hidden_units=wide: expected tuple"

@@ -242,12 +242,18 @@ def choose_kernels(onednn, presets, settings=()):
 def main(argv=None):
     args = parse(argv)
     from keras_dqn.errors import UserError
+    flag = "--presets"
     try:  # an unknown preset or setting is one line, before anything is measured
         for name in args.presets:
             preset_config(name)
+        flag = None  # main.py's own --set messages name the flag
+        if any(item.startswith("cpu_kernels=") for item in args.settings):
+            raise UserError("--set cpu_kernels: the train steps measured here take --onednn: "
+                            "give that instead")
+        for name in args.presets:
             preset_config(name, args.settings).validate()
     except UserError as error:
-        print(f"error: {error}", file=sys.stderr)
+        print(f"error: {flag + ': ' if flag else ''}{error}", file=sys.stderr)
         sys.exit(2)
     choose_kernels(args.onednn, args.presets, args.settings)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")

@@ -32,7 +32,8 @@ MAIN = HERE.parent / "main.py"
 
 def variant(text):
     name, sep, settings = text.partition("=")
-    if not sep or not name or "/" in name or not all("=" in item for item in settings.split()):
+    if not sep or not name or name.startswith(".") or "/" in name or not all(
+            "=" in item for item in settings.split()):
         raise argparse.ArgumentTypeError(
             f"{text!r}: give NAME=SETTINGS, e.g. base= or warm=\"epsilon_warmup=1600\"")
     return name, settings.split()
@@ -90,44 +91,99 @@ def command(args, name, settings, seed):
             f"checkpoint_every={args.checkpoint_every}", *args.common.split(), *settings]
 
 
+def recorded(args, name, settings):
+    """What a variant's runs were started with; a later call that differs is refused, since a
+    resumed run keeps its checkpoint's settings and the report would mix two screenings."""
+    return {"config": args.config, "steps": args.steps, "checkpoint_every": args.checkpoint_every,
+            "common": args.common.split(), "settings": settings}
+
+
+def check_recorded(args, write):
+    for name, settings in args.variants:
+        path, wanted = args.out / name / "settings.json", recorded(args, name, settings)
+        if path.exists():
+            before = json.loads(path.read_text())
+            if before != wanted:
+                print(f"{path.parent}: screened with {before}, not {wanted}: run it as it was, "
+                      f"or give another --out", file=sys.stderr)
+                sys.exit(2)
+        elif write:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(wanted) + "\n")
+
+
+def die_with_parent():
+    """In the child: SIGTERM (a checkpoint) when the screening process dies, even by SIGKILL,
+    so no run goes on writing unwatched (Linux; elsewhere the run finishes on its own)."""
+    try:
+        import ctypes
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 class Stop:
-    """Ctrl-C or SIGTERM: passed on to the run in progress (which checkpoints), then no more."""
+    """Ctrl-C, SIGTERM or SIGHUP: passed on as it came to the run in progress (the first
+    checkpoints it, a second Ctrl-C stops it at once), then no more runs."""
 
     def __init__(self):
-        self.asked, self.child = False, None
-        signal.signal(signal.SIGINT, self)
-        signal.signal(signal.SIGTERM, self)
+        self.signum, self.child = None, None
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(signum, self)
 
     def __call__(self, signum, frame):
-        self.asked = True
-        if self.child is not None and self.child.poll() is None:
-            self.child.send_signal(signal.SIGTERM)
+        self.signum = signum
+        self.forward()
+
+    def forward(self):
+        if self.signum and self.child is not None and self.child.poll() is None:
+            self.child.send_signal(signal.SIGINT if self.signum == signal.SIGINT
+                                   else signal.SIGTERM)
+
+
+def run_one(stop, argv, out_file):
+    """main.py's exit code; its --json output replaces out_file unless it refused to start."""
+    part = out_file.with_name(out_file.name + ".part")
+    with open(part, "w") as out:
+        # its own session: a terminal's Ctrl-C reaches the run once, through Stop
+        stop.child = subprocess.Popen(argv, stdout=out, start_new_session=True,
+                                      preexec_fn=die_with_parent)
+        stop.forward()  # a signal that came before the child was known
+        code = stop.child.wait()
+    if code == 2:
+        part.unlink()
+    else:
+        part.replace(out_file)
+    return code
 
 
 def run_all(args):
     stop = Stop()
+    check_recorded(args, write=True)
     for seed in args.seeds:  # seed-major: a stopped screening has every variant on its seeds
         for name, settings in args.variants:
             argv = command(args, name, settings, seed)
             if argv is None:
                 continue
-            if stop.asked:
+            if stop.signum:
                 return 130
             out_file = args.out / name / f"seed_{seed}.json"
-            out_file.parent.mkdir(parents=True, exist_ok=True)
             print(f"{name}, seed {seed}: {' '.join(argv[1:])}", flush=True)
-            with open(out_file, "w") as out:
-                # its own session: a terminal's Ctrl-C reaches the run once, through Stop
-                stop.child = subprocess.Popen(argv, stdout=out, start_new_session=True)
-                code = stop.child.wait()
+            code = run_one(stop, argv, out_file)
             if code == 2:
-                print(f"{name}, seed {seed}: main.py refused its settings (above); fix the "
-                      f"variant", file=sys.stderr)
+                print(f"{name}, seed {seed}: main.py refused the run (its line above)",
+                      file=sys.stderr)
                 return 2
-            if stop.asked or code:
+            if stop.signum or code:
                 print(f"stopped ({name}, seed {seed}, exit {code}): run the same command again "
                       f"to go on", file=sys.stderr)
-                return 130 if stop.asked else 1
+                return 130 if stop.signum else 1
+            if not result(out_file):
+                print(f"{name}, seed {seed}: main.py ended without a complete final test (a "
+                      f"preset with final_eval_episodes=0, or a run stopped from outside): give "
+                      f"it --common final_eval_episodes=N, or run the same command again",
+                      file=sys.stderr)
+                return 1
     return 0
 
 
@@ -151,6 +207,8 @@ def report(args):
 
 def main(argv=None):
     args = parse(argv)
+    if args.report:
+        check_recorded(args, write=False)
     code = 0 if args.report else run_all(args)
     report(args)
     return code

@@ -115,3 +115,5 @@ def test_a_bad_setting_is_one_line_before_anything_is_measured():
     done = quick("--set", "hidden_units=wide")
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert done.stderr.strip() == "error: --set hidden_units=wide: expected tuple"
+    kernels = quick("--set", "cpu_kernels=eigen")
+    assert kernels.returncode == 2 and "give that instead" in kernels.stderr

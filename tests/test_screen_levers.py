@@ -48,3 +48,34 @@ def test_a_variant_that_is_not_name_equals_settings_is_one_line(tmp_path, bad):
     done = screen(tmp_path, "--variant", bad)
     assert done.returncode == 2 and "NAME=SETTINGS" in done.stderr
     assert "Traceback" not in done.stderr and not any(tmp_path.iterdir())
+
+
+def test_a_sigterm_checkpoints_the_run_in_progress_and_the_next_call_resumes_it(tmp_path):
+    import signal
+    import time
+    command = [sys.executable, str(ROOT / "bench" / "screen_levers.py"), "--config", "cartpole",
+               "--steps", "4000", "--seeds", "0", "--variant", "base=", "--out", str(tmp_path),
+               "--common", "final_eval_episodes=2 learn_start=50"]
+    runner = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "base" / "seed_0" / "log.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not log.exists() or len(log.read_text().splitlines()) < 3):
+        time.sleep(0.05)  # two episodes logged: the loop is running, start-up is over
+    runner.send_signal(signal.SIGTERM)
+    _, err = runner.communicate(timeout=120)
+    assert runner.returncode == 130 and "run the same command again" in err
+    assert (tmp_path / "base" / "seed_0" / "checkpoint.h5").exists()
+    assert screen_levers.result(tmp_path / "base" / "seed_0.json") is None  # stopped: no result
+    again = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "--load" in again.stdout, again.stderr
+    assert screen_levers.result(tmp_path / "base" / "seed_0.json")["episodes"] == 2
+
+
+def test_a_run_without_a_final_test_and_a_changed_screening_are_refused(tmp_path):
+    done = screen(tmp_path, "--seeds", "0", "--variant", "base=",
+                  "--common", "final_eval_episodes=0 learn_start=50")
+    assert done.returncode == 1 and "without a complete final test" in done.stderr
+    changed = screen(tmp_path, "--seeds", "0", "--variant", "base=", "--steps", "400",
+                     "--common", "final_eval_episodes=0 learn_start=50")
+    assert changed.returncode == 2 and "give another --out" in changed.stderr
+    assert len(changed.stderr.strip().splitlines()) == 1 and "main.py" not in changed.stdout

@@ -30,9 +30,14 @@ def test_the_setting_sets_tensorflows_switch(monkeypatch, setting, cnn, environm
 
 @pytest.mark.parametrize("preset, setting, expected", [
     ("thesis", "auto", "onednn" if X86 else "eigen"), ("thesis", "eigen", "eigen"),
-    ("cartpole", "auto", "eigen")])
+    ("cartpole", "auto", None)])  # None: TensorFlow's own choice on this CPU
 def test_a_run_says_and_records_the_kernels_it_ran_with(tmp_path, preset, setting, expected):
     environment = {k: v for k, v in os.environ.items() if k != "TF_ENABLE_ONEDNN_OPTS"}
+    if expected is None:  # eigen on an AMD EPYC, onednn on an Intel with AVX512-VNNI (TF's rule)
+        expected = subprocess.run(
+            [sys.executable, "-c", "import tensorflow; from keras_dqn.precision import "
+             "cpu_kernels; print(cpu_kernels())"], capture_output=True, text=True, cwd=ROOT,
+            env=environment, timeout=300, check=True).stdout.split()[-1]
     run = tmp_path / "run"
     done = subprocess.run(
         [sys.executable, str(ROOT / "main.py"), "--config", preset, "--steps", "120",

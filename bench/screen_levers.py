@@ -64,13 +64,7 @@ def parse(argv=None):
 
 def result(out_file):
     """The run's final test from its last --json output, or None while it is not done."""
-    try:
-        lines = out_file.read_text().strip().splitlines()
-        summary = json.loads(lines[-1]) if lines else None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None
-    test = summary.get("final_eval") if isinstance(summary, dict) else None
-    return test if test and test.get("complete") else None
+    return seeds_summary.read_test(out_file)[0]
 
 
 def command(args, name, settings, seed):

@@ -14,18 +14,25 @@ from pathlib import Path
 import numpy as np
 
 
-def final_test(path):
-    """The run's final test from its --json output, or exit with one line saying why not."""
+def read_test(path):
+    """(the run's complete final test, None) from its --json output, or (None, why not)."""
     try:
         lines = Path(path).read_text().strip().splitlines()
         summary = json.loads(lines[-1]) if lines else {}
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise SystemExit(f"{path}: not a run's --json output ({error}); give the files "
-                         f"`main.py ... --json > FILE` wrote") from None
+        return None, (f"not a run's --json output ({error}); give the files `main.py ... "
+                      f"--json > FILE` wrote")
     test = summary.get("final_eval") if isinstance(summary, dict) else None
     if not test or not test.get("complete"):
-        raise SystemExit(f"{path}: no complete final test in its last line (a stopped run is "
-                         f"not a result)")
+        return None, "no complete final test in its last line (a stopped run is not a result)"
+    return test, None
+
+
+def final_test(path):
+    """The run's final test from its --json output, or exit with one line saying why not."""
+    test, why = read_test(path)
+    if test is None:
+        raise SystemExit(f"{path}: {why}")
     return test
 
 

@@ -62,6 +62,36 @@ def cpu_model():
         return "unknown"
 
 
+def cpu_line():
+    """(the CPU's line as every bench prints it, its model, its flags among FLAGS)."""
+    from keras_dqn.precision import cpu_flags
+    cpu, flags = cpu_model(), sorted(cpu_flags() & set(FLAGS))
+    return (f"CPU: {cpu} ({os.cpu_count()} CPUs); flags: {' '.join(flags) or '-'} "
+            f"(of {' '.join(FLAGS)})"), cpu, flags
+
+
+def checked_configs(presets, settings, flag="--presets"):
+    """Each preset with --set's changes, validated; an unknown preset or a bad setting is one
+    line and exit 2, before anything is measured (main.py's --set messages name the setting;
+    an unknown preset's is prefixed with `flag`)."""
+    from keras_dqn.errors import UserError
+    prefix = f"{flag}: "
+    try:
+        for name in presets:
+            preset_config(name)
+        prefix = ""
+        if refused := next((item for item in settings if item.startswith("cpu_kernels=")), None):
+            raise UserError(f"--set {refused.split('=')[0]}: the train steps measured here "
+                            f"take --onednn: give that instead")
+        configs = [preset_config(name, settings) for name in presets]
+        for config in configs:
+            config.validate()
+        return configs
+    except UserError as error:
+        print(f"error: {prefix}{error}", file=sys.stderr)
+        sys.exit(2)
+
+
 def best_gflops(product, n, repeats):
     """2 n^3 / the fastest of `repeats` timed calls, after one warm-up call."""
     product()
@@ -167,15 +197,16 @@ def loop_changes(config, args):
     return changes
 
 
-def run_loop(name, config, args):
-    """(main.py's JSON summary, the --set changes) of `--steps` agent steps, or an error."""
+def run_loop(name, config, args, env=None):
+    """(main.py's JSON summary, the --set changes) of `--steps` agent steps, or an error;
+    `env`, main.py's environment (default: this process's)."""
     changes = {**loop_changes(config, args),
                **dict(item.split("=", 1) for item in args.settings)}  # --set's win
     with tempfile.TemporaryDirectory() as folder:
         command = [sys.executable, str(ROOT / "main.py"), "--config", name, "--steps",
                    str(args.steps), "--seed", "0", "--json", "--run-dir", f"{folder}/run",
                    "--set", *(f"{key}={value}" for key, value in changes.items())]
-        done = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
+        done = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, env=env)
     lines = done.stdout.strip().splitlines()
     if done.returncode or not lines:
         tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
@@ -241,27 +272,13 @@ def choose_kernels(onednn, presets, settings=()):
 
 def main(argv=None):
     args = parse(argv)
-    from keras_dqn.errors import UserError
-    flag = "--presets"
-    try:  # an unknown preset or setting is one line, before anything is measured
-        for name in args.presets:
-            preset_config(name)
-        flag = None  # main.py's own --set messages name the flag
-        if any(item.startswith("cpu_kernels=") for item in args.settings):
-            raise UserError("--set cpu_kernels: the train steps measured here take --onednn: "
-                            "give that instead")
-        for name in args.presets:
-            preset_config(name, args.settings).validate()
-    except UserError as error:
-        print(f"error: {flag + ': ' if flag else ''}{error}", file=sys.stderr)
-        sys.exit(2)
+    checked_configs(args.presets, args.settings)
     choose_kernels(args.onednn, args.presets, args.settings)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
-    from keras_dqn.precision import cpu_flags, cpu_kernels, has_bfloat16
+    from keras_dqn.precision import cpu_kernels, has_bfloat16
     import tensorflow as tf
-    cpu, flags = cpu_model(), sorted(cpu_flags() & set(FLAGS))
-    print(f"CPU: {cpu} ({os.cpu_count()} CPUs); flags: {' '.join(flags) or '-'} "
-          f"(of {' '.join(FLAGS)})")
+    line, cpu, flags = cpu_line()
+    print(line)
     onednn = {"TF_ENABLE_ONEDNN_OPTS": os.environ.get("TF_ENABLE_ONEDNN_OPTS", "unset"),
               "kernels": cpu_kernels()}
     print(f"TF_ENABLE_ONEDNN_OPTS={onednn['TF_ENABLE_ONEDNN_OPTS']}: {onednn['kernels']} kernels")

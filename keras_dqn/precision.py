@@ -2,8 +2,6 @@
 and the CPU kernels TensorFlow runs with (building.choose_cpu_kernels chooses them)."""
 import os
 
-import tensorflow as tf
-
 
 def compute_precision(setting):
     """precision=auto: mixed_bfloat16 where the hardware multiplies in bfloat16 (a GPU of
@@ -14,6 +12,7 @@ def compute_precision(setting):
 
 
 def has_bfloat16():
+    import tensorflow as tf  # here: cpu_flags and cpu_kernels are read before TF is imported
     gpus = tf.config.list_physical_devices("GPU")
     if gpus:
         details = tf.config.experimental.get_device_details(gpus[0])

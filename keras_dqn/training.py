@@ -95,7 +95,7 @@ class Loop:
         """Train until the budget is spent or a stop is asked for; returns the summary."""
         agent, envs, config = self.agent, self.envs, self.config
         self.begin(seed, saved_game)
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         while self.budget.left(self) and not self.stop.requested:
             actions = agent.choose_actions([episode.state for episode in self.episodes])
             envs.step_async(actions)
@@ -121,7 +121,7 @@ class Loop:
             self.notify("between_steps")
         self.join_learner()
         # the episodes still in progress are not logged: env 0's goes on in a resumed run
-        return self.finish(time.perf_counter() - started)
+        return self.finish(time.perf_counter() - started, time.process_time() - cpu_started)
 
     def begin(self, seed, saved_game):
         self.run.open_log(self.agent.step_count)
@@ -172,8 +172,9 @@ class Loop:
         for callback in self.callbacks:
             getattr(callback, event)(self, *args)
 
-    def finish(self, loop_seconds):
-        """The callbacks' last words (the final checkpoint first), then the summary."""
+    def finish(self, loop_seconds, loop_cpu_seconds):
+        """The callbacks' last words (the final checkpoint first), then the summary; the loop's
+        CPU time is the process's, all its threads (cores in use = CPU / wall seconds)."""
         ended = {"last_eval": None}
         for callback in self.callbacks:
             ended.update(callback.on_end(self))
@@ -181,7 +182,7 @@ class Loop:
         return {"steps": agent.step_count, "episodes": self.run.episode,
                 "training_count": agent.training_count, "epsilon": agent.epsilon,
                 "interrupted": self.stop.requested, "best_path": self.run.best_path,
-                "loop_seconds": loop_seconds,
+                "loop_seconds": loop_seconds, "loop_cpu_seconds": loop_cpu_seconds,
                 "replay_bytes_per_transition": agent.memory.nbytes / self.config.memory_size,
                 **ended}
 

@@ -4,6 +4,7 @@ has no NumPy step for. precision=auto picks bfloat16 only where the hardware has
 import keras
 import numpy as np
 import pytest
+import tensorflow as tf
 
 from keras_dqn import precision
 from keras_dqn import numpy_policy
@@ -133,7 +134,7 @@ def test_a_layer_without_a_numpy_step_acts_through_tensorflow():
                                              ({"amx_bf16", "avx2"}, "mixed_bfloat16")])
 def test_auto_precision_follows_the_cpu_flags(monkeypatch, flags, expected):
     monkeypatch.setattr(precision, "cpu_flags", lambda: flags)
-    monkeypatch.setattr(precision.tf.config, "list_physical_devices", lambda kind=None: [])
+    monkeypatch.setattr(tf.config, "list_physical_devices", lambda kind=None: [])
     assert precision.compute_precision("auto") == expected
     assert precision.compute_precision("float32") == "float32"
 

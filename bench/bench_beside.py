@@ -131,9 +131,9 @@ def measure(config, args, env):
 def main(argv=None):
     args = parse(argv)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
-    [config] = bench_limit.checked_configs([args.preset], args.settings, "--preset")
-    applied = {**bench_limit.loop_changes(config, args),
-               **dict(item.split("=", 1) for item in args.settings)}
+    # cpu_kernels is a setting like any here: the loop is all this bench measures
+    [config] = bench_limit.checked_configs([args.preset], args.settings, "--preset", refused=())
+    applied = bench_limit.loop_settings(config, args)
     env = {**os.environ, **dict(item.split("=", 1) for item in args.env)}
     print(f"{bench_limit.cpu_line()[0]}; {args.preset}, {args.steps} agent steps (learn_start "
           f"{applied['learn_start']})" + (f"; the loop's env {' '.join(args.env)}"

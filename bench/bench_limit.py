@@ -70,18 +70,19 @@ def cpu_line():
             f"(of {' '.join(FLAGS)})"), cpu, flags
 
 
-def checked_configs(presets, settings, flag="--presets"):
-    """Each preset with --set's changes, validated; an unknown preset or a bad setting is one
-    line and exit 2, before anything is measured (main.py's --set messages name the setting;
-    an unknown preset's is prefixed with `flag`)."""
+def checked_configs(presets, settings, flag="--presets", refused=("cpu_kernels",)):
+    """Each preset with --set's changes, validated; an unknown preset, a bad setting or one in
+    `refused` (this bench's train steps take --onednn instead) is one line and exit 2, before
+    anything is measured (main.py's --set messages name the setting; an unknown preset's is
+    prefixed with `flag`)."""
     from keras_dqn.errors import UserError
     prefix = f"{flag}: "
     try:
         for name in presets:
             preset_config(name)
         prefix = ""
-        if refused := next((item for item in settings if item.startswith("cpu_kernels=")), None):
-            raise UserError(f"--set {refused.split('=')[0]}: the train steps measured here "
+        if refusal := next((item for item in settings if item.split("=")[0] in refused), None):
+            raise UserError(f"--set {refusal.split('=')[0]}: the train steps measured here "
                             f"take --onednn: give that instead")
         configs = [preset_config(name, settings) for name in presets]
         for config in configs:
@@ -197,11 +198,15 @@ def loop_changes(config, args):
     return changes
 
 
+def loop_settings(config, args):
+    """What a loop run changes: loop_changes, then --set's items, which win."""
+    return {**loop_changes(config, args), **dict(item.split("=", 1) for item in args.settings)}
+
+
 def run_loop(name, config, args, env=None):
     """(main.py's JSON summary, the --set changes) of `--steps` agent steps, or an error;
     `env`, main.py's environment (default: this process's)."""
-    changes = {**loop_changes(config, args),
-               **dict(item.split("=", 1) for item in args.settings)}  # --set's win
+    changes = loop_settings(config, args)
     with tempfile.TemporaryDirectory() as folder:
         command = [sys.executable, str(ROOT / "main.py"), "--config", name, "--steps",
                    str(args.steps), "--seed", "0", "--json", "--run-dir", f"{folder}/run",

@@ -117,7 +117,8 @@ def test_a_load_that_ends_before_the_loop_and_a_loop_that_never_trains_are_exit_
     assert done.stderr.strip().splitlines()[-1] == (
         "error: beside: the load ended (exit 0) before the loop started: give a longer one or "
         "a shorter --warmup")
-    idle = run("--repeats", "1", "--set", "learn_start=400")
+    # cpu_kernels is a setting like any other here (bench_limit refuses it for --onednn)
+    idle = run("--repeats", "1", "--set", "learn_start=400", "cpu_kernels=eigen")
     assert idle.returncode == 1
     assert idle.stderr.strip().splitlines()[-1] == (
         "error: alone: no gradient step in 300 agent steps: give --steps above the loop's "

@@ -1,7 +1,10 @@
 """Issue 41's lever screening: each variant of a preset on each seed at one budget, run one
 after another, each run resumed from its checkpoint when a stop (Ctrl-C, SIGTERM, the end of a
 session) cut it short, then each variant's seeds reported as seeds_summary.py does (each seed's
-final test, the mean, the median, the interquartile mean with a 95 % bootstrap interval).
+final test, the mean, the median, the interquartile mean with a 95 % bootstrap interval), and
+beside it the mean score of each run's last training games (log.csv, at the run's exploration),
+the figure Dopamine's curves plot: a run's test at epsilon 0.001 is nearly one trajectory, its
+last games are many.
 
     python bench/screen_levers.py --config atari100k --steps 50000 --seeds 0 1 2 \\
         --variant base= --variant dopamine="epsilon_warmup=1600 augment_intensity=0.05"
@@ -15,6 +18,7 @@ and a folder with neither (a run killed before its first checkpoint) is moved as
 deleted, and the run starts again.
 """
 import argparse
+import csv
 import json
 import signal
 import subprocess
@@ -51,20 +55,40 @@ def parse(argv=None):
     parser.add_argument("--checkpoint-every", type=int, default=10_000,
                         help="agent steps between checkpoints, the most a killed run loses")
     parser.add_argument("--out", type=Path, default=HERE / "out" / "screen")
+    parser.add_argument("--last-games", type=int, default=20, metavar="N",
+                        help="the report's training score: the mean of each run's last N games")
     parser.add_argument("--report", action="store_true", help="the table only; run nothing")
     args = parser.parse_args(argv)
     if not args.variants:
         parser.error("name at least one --variant NAME=SETTINGS (base= is the preset as it is)")
     if len({name for name, _ in args.variants}) < len(args.variants):
         parser.error("two variants share a name: give each its own")
-    if args.steps <= 0 or args.checkpoint_every <= 0:
-        parser.error("--steps and --checkpoint-every must be positive")
+    if args.steps <= 0 or args.checkpoint_every <= 0 or args.last_games <= 0:
+        parser.error("--steps, --checkpoint-every and --last-games must be positive")
     return args
 
 
 def result(out_file):
     """The run's final test from its last --json output, or None while it is not done."""
     return seeds_summary.read_test(out_file)[0]
+
+
+def training_score(run_dir, games):
+    """The mean score of the run's last `games` training games (its log.csv), None without one."""
+    try:
+        with open(Path(run_dir) / "log.csv", newline="") as handle:
+            scores = [float(row["score"]) for row in csv.DictReader(handle)]
+    except (OSError, KeyError, TypeError, ValueError, csv.Error):
+        return None
+    return float(np.mean(scores[-games:])) if scores else None
+
+
+def over_seeds(values):
+    """The mean, median and IQM of per-seed figures, with the IQM's 95 % bootstrap interval."""
+    values = np.array(values)
+    low, high = seeds_summary.bootstrap(values, seeds_summary.iqm)
+    return (f"{len(values)} seeds: mean {values.mean():.1f}, median {np.median(values):.1f}, "
+            f"IQM {seeds_summary.iqm(values):.1f} (95 % bootstrap {low:.1f} to {high:.1f})")
 
 
 def command(args, name, settings, seed):
@@ -191,12 +215,16 @@ def report(args):
         pending = [str(seed) for seed, test in done.items() if not test]
         line = f"{name} [{' '.join(settings) or 'the preset'}]: {each or 'no seed done'}"
         if len(tests) > 1:
-            means = np.array([test["mean"] for test in tests.values()])
-            low, high = seeds_summary.bootstrap(means, seeds_summary.iqm)
-            line += (f"; {len(means)} seeds: mean {means.mean():.1f}, median "
-                     f"{np.median(means):.1f}, IQM {seeds_summary.iqm(means):.1f} "
-                     f"(95 % bootstrap {low:.1f} to {high:.1f})")
+            line += "; " + over_seeds([test["mean"] for test in tests.values()])
         print(line + (f"; not done: seed {', '.join(pending)}" if pending else ""))
+        # only the done runs: a run in progress has not played its last games yet
+        trained = {seed: training_score(args.out / name / f"seed_{seed}", args.last_games)
+                   for seed in tests}
+        trained = {seed: score for seed, score in trained.items() if score is not None}
+        if trained:
+            each = ", ".join(f"{score:.1f} (seed {seed})" for seed, score in trained.items())
+            line = f"  training, its last {args.last_games} games: {each}"
+            print(line + ("; " + over_seeds(list(trained.values())) if len(trained) > 1 else ""))
 
 
 def main(argv=None):

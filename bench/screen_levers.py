@@ -32,6 +32,7 @@ sys.path.insert(0, str(HERE))
 import seeds_summary  # noqa: E402
 
 MAIN = HERE.parent / "main.py"
+KEEP_SEEDS = 3  # issue 41's rule: a lever is kept when better on the mean of at least 3 seeds
 
 
 def variant(text):
@@ -87,8 +88,10 @@ def over_seeds(values):
     """The mean, median and IQM of per-seed figures, with the IQM's 95 % bootstrap interval."""
     values = np.array(values)
     low, high = seeds_summary.bootstrap(values, seeds_summary.iqm)
-    return (f"{len(values)} seeds: mean {values.mean():.1f}, median {np.median(values):.1f}, "
-            f"IQM {seeds_summary.iqm(values):.1f} (95 % bootstrap {low:.1f} to {high:.1f})")
+    few = f" (under {KEEP_SEEDS} seeds: this decides nothing)" if len(values) < KEEP_SEEDS else ""
+    return (f"{len(values)} seeds{few}: mean {values.mean():.1f}, median "
+            f"{np.median(values):.1f}, IQM {seeds_summary.iqm(values):.1f} (95 % bootstrap "
+            f"{low:.1f} to {high:.1f})")
 
 
 def command(args, name, settings, seed):

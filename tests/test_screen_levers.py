@@ -24,12 +24,13 @@ def test_each_seed_runs_to_its_test_and_a_second_call_resumes_only_what_is_not_d
     assert done.returncode == 0, done.stderr
     first = screen_levers.result(tmp_path / "base" / "seed_0.json")
     assert first["episodes"] == 2 and screen_levers.result(tmp_path / "base" / "seed_1.json")
-    assert "base [the preset]: " in done.stdout and "2 seeds: mean" in done.stdout
+    assert "base [the preset]: " in done.stdout
+    assert "2 seeds (under 3 seeds: this decides nothing): mean" in done.stdout
     scores = [float(line.split(",")[3]) for line in
               (tmp_path / "base" / "seed_1" / "log.csv").read_text().splitlines()[1:]]
     training = next(line for line in done.stdout.splitlines() if "training" in line)
     assert training.startswith("  training, its last 3 games: ") and len(scores) > 3
-    assert f"{sum(scores[-3:]) / 3:.1f} (seed 1); 2 seeds: mean" in training
+    assert f"{sum(scores[-3:]) / 3:.1f} (seed 1); 2 seeds (under 3" in training
     (tmp_path / "base" / "seed_0.json").write_text(  # as if its test had been cut short
         '{"final_eval": {"mean": 1.0, "std": 0.0, "episodes": 1, "complete": false}}\n')
     (tmp_path / "lr" / "seed_0").mkdir(parents=True)  # a run killed before its checkpoint

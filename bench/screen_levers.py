@@ -9,6 +9,7 @@ last games are many.
     python bench/screen_levers.py --config atari100k --steps 50000 --seeds 0 1 2 \\
         --variant base= --variant dopamine="epsilon_warmup=1600 augment_intensity=0.05"
     # the same command again goes on where it stopped; --report prints the table, runs nothing
+    # (--figure F.png draws each variant's seeds too)
 
 A variant is NAME=SETTINGS, SETTINGS the `--set KEY=VALUE` items of its runs (none: the preset
 as it is). Each run is `main.py --config C --seed S --run-dir OUT/NAME/seed_S --json --set
@@ -59,6 +60,8 @@ def parse(argv=None):
     parser.add_argument("--last-games", type=int, default=20, metavar="N",
                         help="the report's training score: the mean of each run's last N games")
     parser.add_argument("--report", action="store_true", help="the table only; run nothing")
+    parser.add_argument("--figure", type=Path, metavar="PNG",
+                        help="also draw each variant's seeds (test and training score) there")
     args = parser.parse_args(argv)
     if not args.variants:
         parser.error("name at least one --variant NAME=SETTINGS (base= is the preset as it is)")
@@ -66,6 +69,9 @@ def parse(argv=None):
         parser.error("two variants share a name: give each its own")
     if args.steps <= 0 or args.checkpoint_every <= 0 or args.last_games <= 0:
         parser.error("--steps, --checkpoint-every and --last-games must be positive")
+    if args.figure and not args.figure.parent.is_dir():
+        parser.error(f"--figure {args.figure}: there is no folder {args.figure.parent}; make it "
+                     f"first or give another path")
     return args
 
 
@@ -230,12 +236,46 @@ def report(args):
             print(line + ("; " + over_seeds(list(trained.values())) if len(trained) > 1 else ""))
 
 
+def figure(args, path):
+    """Each variant's done seeds, their tests (dots) and training scores (crosses), and the mean
+    of each (a bar); the seeds' spread, which one seed's figure hides, is the point."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(args.variants), 3.4))
+    for x, (name, _) in enumerate(args.variants):
+        tests = [result(args.out / name / f"seed_{seed}.json") for seed in args.seeds]
+        done = [seed for seed, test in zip(args.seeds, tests) if test]
+        tested = [test["mean"] for test in tests if test]
+        trained = [training_score(args.out / name / f"seed_{seed}", args.last_games)
+                   for seed in done]
+        trained = [score for score in trained if score is not None]
+        for offset, values, marker, label in ((-0.12, tested, "o", "final test"),
+                                              (0.12, trained, "x", f"last {args.last_games} "
+                                                                   f"training games")):
+            if values:
+                ax.scatter([x + offset] * len(values), values, marker=marker,
+                           color="C0" if marker == "o" else "C1", label=label if x == 0 else None)
+                ax.hlines(np.mean(values), x + offset - 0.1, x + offset + 0.1,
+                          color="C0" if marker == "o" else "C1")
+    ax.set_xticks(range(len(args.variants)), [name for name, _ in args.variants])
+    ax.set_ylabel("score (each seed; a bar: their mean)")
+    ax.set_title(f"{args.config}, {args.steps:,} agent steps", fontsize=9)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def main(argv=None):
     args = parse(argv)
     if args.report:
         check_recorded(args, write=False)
     code = 0 if args.report else run_all(args)
     report(args)
+    if args.figure:
+        print(figure(args, args.figure))
     return code
 
 

@@ -44,9 +44,12 @@ def test_each_seed_runs_to_its_test_and_a_second_call_resumes_only_what_is_not_d
     assert (tmp_path / "lr" / "seed_0.lost-1" / "log.csv").read_text() == "episode\n"
     assert "learning_rate=0.002" in runs[1] and screen_levers.result(
         tmp_path / "lr" / "seed_0.json")
+    drawn = tmp_path / "seeds.png"
     report = screen(tmp_path, "--seeds", "0", "1", "--variant", "lr=learning_rate=0.002",
-                    "--report")
+                    "--report", "--figure", str(drawn))
     assert "main.py" not in report.stdout and "not done: seed 1" in report.stdout
+    assert report.stdout.splitlines()[-1] == str(drawn)
+    assert drawn.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and drawn.stat().st_size > 5_000
 
 
 @pytest.mark.parametrize("bad", ["base", "=x=1", "a/b=", "x=learning_rate"])
@@ -56,9 +59,11 @@ def test_a_variant_that_is_not_name_equals_settings_is_one_line(tmp_path, bad):
     assert "Traceback" not in done.stderr and not any(tmp_path.iterdir())
 
 
-def test_a_report_over_no_last_games_is_one_line(tmp_path):
-    done = screen(tmp_path, "--variant", "base=", "--last-games", "0", "--report")
-    assert done.returncode == 2 and "--last-games must be positive" in done.stderr
+@pytest.mark.parametrize("bad, says", [(["--last-games", "0"], "--last-games must be positive"),
+                                       (["--figure", "no/such/f.png"], "there is no folder")])
+def test_a_bad_report_option_is_one_line(tmp_path, bad, says):
+    done = screen(tmp_path, "--variant", "base=", "--report", *bad)
+    assert done.returncode == 2 and says in done.stderr
     assert "Traceback" not in done.stderr and not any(tmp_path.iterdir())
 
 

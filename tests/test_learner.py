@@ -1,5 +1,6 @@
 """The learner thread (learner.py): the same gradient steps as the sequential loop, networks
-settled before anything reads them, errors raised in the loop, and never under deterministic."""
+settled before anything reads them, errors raised in the loop, and never under deterministic
+or on a GPU (the thread runs beside the NumPy actor, which is CPU-only)."""
 import numpy as np
 import pytest
 import tensorflow as tf
@@ -8,6 +9,10 @@ from keras_dqn import callbacks, training
 from keras_dqn.callbacks import save_checkpoint
 from conftest import make_agent, training_parts
 from keras_dqn.presets import preset
+
+# On a GPU the agent acts through TensorFlow and trains in the loop: no thread to test there.
+thread_only = pytest.mark.skipif(bool(tf.config.list_physical_devices("GPU")),
+                                 reason="the learner thread runs beside the NumPy actor (CPU-only)")
 
 
 def cartpole(**changes):
@@ -40,6 +45,7 @@ def trained(tmp_path, name, steps=600, **changes):
     return agent, {**summary, "losses": losses.losses}
 
 
+@thread_only
 def test_the_thread_trains_the_same_gradient_steps_and_settles_at_the_end(tmp_path):
     """With every action random (epsilon 1 throughout) what the agent acts on never changes
     what it does: both runs store the same transitions and draw the same minibatches, so the
@@ -68,6 +74,7 @@ def test_the_thread_trains_the_same_gradient_steps_and_settles_at_the_end(tmp_pa
     assert all(moved)  # every weight trained (from the same seeded start)
 
 
+@thread_only
 def test_the_loop_joins_the_thread_when_it_ends_without_callbacks(tmp_path):
     config = cartpole(learner_thread=True)
     agent, envs, run = training_parts(config, tmp_path / "run")
@@ -80,6 +87,18 @@ def test_deterministic_runs_never_use_the_thread():
     assert agent.learner is None
 
 
+def test_a_machine_with_a_gpu_acts_through_tensorflow_and_trains_in_the_loop(monkeypatch):
+    real = tf.config.list_physical_devices
+    monkeypatch.setattr(tf.config, "list_physical_devices", lambda kind=None: (
+        [tf.config.PhysicalDevice("/physical_device:GPU:0", "GPU")] if kind == "GPU"
+        else real(kind)))
+    agent = make_agent(cartpole(learner_thread=True))
+    assert agent.networks.actor is None and agent.learner is None
+    fill(agent)
+    agent.learn(3)
+    assert agent.training_count == 3
+
+
 def fill(agent, count=200):
     rng = np.random.default_rng(1)
     for i in range(count):
@@ -87,6 +106,7 @@ def fill(agent, count=200):
                                rng.normal(size=4).astype(np.float32), i % 20 == 19)
 
 
+@thread_only
 def test_a_checkpoint_waits_for_the_burst_in_flight(tmp_path):
     from keras_dqn import checkpoint
     from keras_dqn.run_folder import Run
@@ -110,6 +130,7 @@ def test_a_checkpoint_waits_for_the_burst_in_flight(tmp_path):
     assert len(agent.learner.take_losses()) == 2 and agent.training_count == 53
 
 
+@thread_only
 def test_an_error_in_the_thread_is_raised_where_the_loop_waits():
     agent = make_agent(cartpole(learner_thread=True))
     bad = (np.zeros((8, 3), np.float32), np.zeros(8), np.zeros(8), np.zeros((8, 3)), np.zeros(8))
@@ -119,6 +140,7 @@ def test_an_error_in_the_thread_is_raised_where_the_loop_waits():
     assert agent.learner.running is None
 
 
+@thread_only
 def test_the_agent_acts_on_the_weights_from_before_the_burst_in_flight():
     agent = make_agent(cartpole(learner_thread=True, batch_size=32, learning_rate=0.01))
     fill(agent)
@@ -134,6 +156,7 @@ def test_the_agent_acts_on_the_weights_from_before_the_burst_in_flight():
     assert after == pytest.approx(agent.networks.model(states).numpy(), rel=1e-5, abs=1e-5)
 
 
+@thread_only
 def test_a_non_finite_loss_in_the_thread_is_raised_before_a_checkpoint_saves(tmp_path):
     from keras_dqn.errors import TrainingError
     from keras_dqn.run_folder import Run
@@ -148,6 +171,7 @@ def test_a_non_finite_loss_in_the_thread_is_raised_before_a_checkpoint_saves(tmp
     assert not list((tmp_path / "run").glob("*.h5"))
 
 
+@thread_only
 def test_a_periodic_checkpoint_gives_the_burst_in_flight_its_losses_first(tmp_path):
     from keras_dqn.callbacks import Checkpoints
     from keras_dqn.plugin import clipped_reward

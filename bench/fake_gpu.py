@@ -1,0 +1,17 @@
+"""pytest -p fake_gpu: TensorFlow says it sees a GPU (compute capability 9.0), so the code takes
+its GPU branches (no NumPy actor, no learner thread, precision=auto -> mixed_bfloat16) while the
+ops still run on the CPU. Not a GPU test: a check of the tests' own CPU assumptions."""
+import tensorflow as tf
+
+_real = tf.config.list_physical_devices
+
+
+def _fake(device_type=None):
+    if device_type == "GPU":
+        return [tf.config.PhysicalDevice("/physical_device:GPU:0", "GPU")]
+    return _real(device_type)
+
+
+tf.config.list_physical_devices = _fake
+tf.config.experimental.get_device_details = lambda device: {"compute_capability": (9, 0),
+                                                              "device_name": "fake"}

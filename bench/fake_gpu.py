@@ -1,7 +1,10 @@
 """pytest -p fake_gpu: TensorFlow says it sees a GPU (compute capability 9.0), so the code takes
 its GPU branches (no NumPy actor, no learner thread, precision=auto -> mixed_bfloat16) while the
 ops still run on the CPU. Not a GPU test: a check of the tests' own CPU assumptions."""
-import tensorflow as tf
+import os
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")  # before TensorFlow, as conftest.py does
+import tensorflow as tf  # noqa: E402
 
 _real = tf.config.list_physical_devices
 

@@ -44,16 +44,19 @@ from keras_dqn.precision import compute_precision
 print('TensorFlow', tf.__version__, tf.config.list_physical_devices('GPU'))
 print('precision=auto ->', compute_precision('auto'))"
 LEARNER=(--rounds 1 --only atari100k)
-# on a CPU the batch-1 TensorFlow forward that bench_learner also times is minutes (oneDNN)
-[ -n "${GPU_CHECK_ON_CPU:-}" ] && LEARNER+=(--train-only)
+if [ -n "${GPU_CHECK_ON_CPU:-}" ]; then
+    LEARNER+=(--train-only)  # on a CPU the batch-1 TF forward bench_learner times is minutes
+fi
 timeout 300 "$PY" bench/bench_learner.py "${LEARNER[@]}"
 timeout 300 "$PY" bench/bench_atari.py --steps "$STEPS" --repeats 1 --no-sb3 \
     --variants "ours, float32;ours, precision=auto"
-FAKE=()
-[ -n "${GPU_CHECK_ON_CPU:-}" ] && FAKE=(-p fake_gpu)
-PYTHONPATH="bench${PYTHONPATH:+:$PYTHONPATH}" timeout 600 "$PY" -m pytest -q -n 0 \
-    -p no:cacheprovider "${FAKE[@]}" tests/test_dqn.py tests/test_batch.py tests/test_network.py \
-    tests/test_learner.py
+TESTS=(-m pytest -q -n 0 -p no:cacheprovider tests/test_dqn.py tests/test_batch.py
+       tests/test_network.py tests/test_learner.py)
+if [ -n "${GPU_CHECK_ON_CPU:-}" ]; then
+    PYTHONPATH="$PWD/bench${PYTHONPATH:+:$PYTHONPATH}" timeout 600 "$PY" "${TESTS[@]}" -p fake_gpu
+else
+    timeout 600 "$PY" "${TESTS[@]}"
+fi
 RUN=$(mktemp -d)
 timeout 900 "$PY" main.py --config atari100k --steps "$STEPS" --seed 0 --json --run-dir "$RUN/run" \
     --set learn_start=$(( STEPS < 1600 ? STEPS / 2 : 1600 )) eval_every=0 plot_every=0 \

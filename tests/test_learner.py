@@ -82,6 +82,7 @@ def test_the_loop_joins_the_thread_when_it_ends_without_callbacks(tmp_path):
     assert agent.learner.running is None and agent.training_count == (300 - 100) // 4 + 1
 
 
+@thread_only  # on a GPU there is no thread to keep out
 def test_deterministic_runs_never_use_the_thread():
     agent = make_agent(cartpole(learner_thread=True, deterministic=True))
     assert agent.learner is None
@@ -89,14 +90,18 @@ def test_deterministic_runs_never_use_the_thread():
 
 def test_a_machine_with_a_gpu_acts_through_tensorflow_and_trains_in_the_loop(monkeypatch):
     real = tf.config.list_physical_devices
-    monkeypatch.setattr(tf.config, "list_physical_devices", lambda kind=None: (
-        [tf.config.PhysicalDevice("/physical_device:GPU:0", "GPU")] if kind == "GPU"
-        else real(kind)))
+    monkeypatch.setattr(tf.config, "list_physical_devices", lambda device_type=None: (
+        [tf.config.PhysicalDevice("/physical_device:GPU:0", "GPU")] if device_type == "GPU"
+        else real(device_type)))
     agent = make_agent(cartpole(learner_thread=True))
     assert agent.networks.actor is None and agent.learner is None
     fill(agent)
-    agent.learn(3)
-    assert agent.training_count == 3
+    before = agent.networks.model.get_weights()
+    assert len(agent.learn(3)) == 3  # trained now, in the loop: a thread returns none yet
+    assert not all(np.array_equal(a, b) for a, b in zip(before, agent.networks.model.get_weights()))
+    states = np.random.default_rng(3).normal(size=(5, 4)).astype(np.float32)
+    assert agent.networks.predict(states) == pytest.approx(agent.networks.model(states).numpy(),
+                                                           rel=1e-5, abs=1e-5)
 
 
 def fill(agent, count=200):

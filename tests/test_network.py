@@ -128,8 +128,9 @@ def test_a_mixed_bfloat16_train_step_computes_in_bfloat16_and_matches_float32():
         q_half, q_full = half.model(states).numpy(), full.model(states).numpy()  # Keras's
         if half.actor is not None:  # the NumPy actor acts in float32 (CPU-only)
             assert half.predict(states) == pytest.approx(full.predict(states), rel=1e-5)
-        else:  # a GPU acts through the model's own mixed-precision forward pass
-            assert half.predict(states) == pytest.approx(q_half, rel=1e-5, abs=1e-5)
+        else:  # a GPU acts through the model's compiled mixed-precision forward pass, whose
+            # fused kernels may round in bfloat16 (2^-8) elsewhere than the eager call
+            assert np.abs(half.predict(states) - q_half).max() <= 1e-2 * np.abs(q_half).max() + 1e-3
         assert np.abs(q_half - q_full).max() < 0.02 * np.abs(q_full).max() + 1e-3
         before = half.model.get_weights()
         loss_half, loss_full = half.train(sample), full.train(sample)

@@ -250,14 +250,13 @@ def figure(args, path):
         trained = [training_score(args.out / name / f"seed_{seed}", args.last_games)
                    for seed in done]
         trained = [score for score in trained if score is not None]
-        for offset, values, marker, label in ((-0.12, tested, "o", "final test"),
-                                              (0.12, trained, "x", f"last {args.last_games} "
-                                                                   f"training games")):
+        for offset, values, marker, color, label in (
+                (-0.12, tested, "o", "C0", "final test"),
+                (0.12, trained, "x", "C1", f"last {args.last_games} training games")):
             if values:
-                ax.scatter([x + offset] * len(values), values, marker=marker,
-                           color="C0" if marker == "o" else "C1", label=label if x == 0 else None)
-                ax.hlines(np.mean(values), x + offset - 0.1, x + offset + 0.1,
-                          color="C0" if marker == "o" else "C1")
+                ax.scatter([x + offset] * len(values), values, marker=marker, color=color,
+                           label=label if x == 0 else None)
+                ax.hlines(np.mean(values), x + offset - 0.1, x + offset + 0.1, color=color)
     ax.set_xticks(range(len(args.variants)), [name for name, _ in args.variants])
     ax.set_ylabel("score (each seed; a bar: their mean)")
     ax.set_title(f"{args.config}, {args.steps:,} agent steps", fontsize=9)

@@ -1,14 +1,18 @@
 """The learner thread (learner.py): the same gradient steps as the sequential loop, networks
 settled before anything reads them, errors raised in the loop, and never under deterministic
 or on a GPU (the thread runs beside the NumPy actor, which is CPU-only)."""
+import sys
+
 import numpy as np
 import pytest
 import tensorflow as tf
 
 from keras_dqn import callbacks, training
 from keras_dqn.callbacks import save_checkpoint
-from conftest import make_agent, training_parts
+from conftest import ROOT, make_agent, training_parts
 from keras_dqn.presets import preset
+
+sys.path.insert(0, str(ROOT / "bench"))  # fake_gpu's GPU listing
 
 # On a GPU the agent acts through TensorFlow and trains in the loop: no thread to test there.
 thread_only = pytest.mark.skipif(bool(tf.config.list_physical_devices("GPU")),
@@ -89,10 +93,9 @@ def test_deterministic_runs_never_use_the_thread():
 
 
 def test_a_machine_with_a_gpu_acts_through_tensorflow_and_trains_in_the_loop(monkeypatch):
-    real = tf.config.list_physical_devices
-    monkeypatch.setattr(tf.config, "list_physical_devices", lambda device_type=None: (
-        [tf.config.PhysicalDevice("/physical_device:GPU:0", "GPU")] if device_type == "GPU"
-        else real(device_type)))
+    from fake_gpu import with_a_gpu
+    monkeypatch.setattr(tf.config, "list_physical_devices",
+                        with_a_gpu(tf.config.list_physical_devices))
     agent = make_agent(cartpole(learner_thread=True))
     assert agent.networks.actor is None and agent.learner is None
     fill(agent)

@@ -9,7 +9,7 @@ last games are many.
     python bench/screen_levers.py --config atari100k --steps 50000 --seeds 0 1 2 \\
         --variant base= --variant dopamine="epsilon_warmup=1600 augment_intensity=0.05"
     # the same command again goes on where it stopped; --report prints the table, runs nothing
-    # (--figure F.png draws each variant's seeds too)
+    # (--figure F.png draws each variant's seeds too; --scores F.json keeps the figures)
 
 A variant is NAME=SETTINGS, SETTINGS the `--set KEY=VALUE` items of its runs (none: the preset
 as it is). Each run is `main.py --config C --seed S --run-dir OUT/NAME/seed_S --json --set
@@ -17,6 +17,12 @@ max_steps=STEPS checkpoint_every=K ...`, its --json output in OUT/NAME/seed_S.js
 last output holds a complete final test is done, one with a checkpoint is resumed (`--load`),
 and a folder with neither (a run killed before its first checkpoint) is moved aside, not
 deleted, and the run starts again.
+
+Run folders are outputs and are not committed, so they do not outlive the machine they ran on;
+a screening that spans sittings on several machines keeps its finished runs' figures in a score
+file (`--scores`, a small JSON in the repo, as BBF and Dopamine publish theirs): every done run
+the command sees goes into it, with the CPU it finished on, and the report takes a seed from the
+score file where its run folder is gone, marked so.
 """
 import argparse
 import csv
@@ -31,6 +37,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 import seeds_summary  # noqa: E402
+from bench_limit import cpu_model  # noqa: E402
 
 MAIN = HERE.parent / "main.py"
 KEEP_SEEDS = 3  # issue 41's rule: a lever is kept when better on the mean of at least 3 seeds
@@ -62,6 +69,9 @@ def parse(argv=None):
     parser.add_argument("--report", action="store_true", help="the table only; run nothing")
     parser.add_argument("--figure", type=Path, metavar="PNG",
                         help="also draw each variant's seeds (test and training score) there")
+    parser.add_argument("--scores", type=Path, metavar="JSON",
+                        help="the score file: each done run's figures are kept there, and a seed "
+                             "whose run folder is gone is reported from it")
     args = parser.parse_args(argv)
     if not args.variants:
         parser.error("name at least one --variant NAME=SETTINGS (base= is the preset as it is)")
@@ -69,9 +79,10 @@ def parse(argv=None):
         parser.error("two variants share a name: give each its own")
     if args.steps <= 0 or args.checkpoint_every <= 0 or args.last_games <= 0:
         parser.error("--steps, --checkpoint-every and --last-games must be positive")
-    if args.figure and not args.figure.parent.is_dir():
-        parser.error(f"--figure {args.figure}: there is no folder {args.figure.parent}; make it "
-                     f"first or give another path")
+    for option, path in (("--figure", args.figure), ("--scores", args.scores)):
+        if path and not path.parent.is_dir():
+            parser.error(f"{option} {path}: there is no folder {path.parent}; make it first or "
+                         f"give another path")
     return args
 
 
@@ -137,6 +148,84 @@ def check_recorded(args, write):
         elif write:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(wanted) + "\n")
+
+
+def screening(args):
+    """What every run of a score file shares; a variant's own settings are kept with its runs."""
+    return {"config": args.config, "steps": args.steps, "common": args.common.split()}
+
+
+def read_scores(args):
+    """The score file's runs, {(variant, seed): run}, [] without a file; one line and exit 2 when
+    it is not a score file or holds another screening (it is left as it is)."""
+    if not args.scores or not args.scores.exists():
+        return {}
+    try:
+        kept = json.loads(args.scores.read_text())
+        runs = {(run["variant"], int(run["seed"])): run for run in kept["runs"]}
+        for run in runs.values():
+            float(run["test"]["mean"]), float(run["test"]["std"]), list(run["settings"])
+        same = kept["screening"] == screening(args)
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as error:
+        print(f"--scores {args.scores}: not a score file ({type(error).__name__}: {error}); "
+              f"give the file this command wrote, or a new path", file=sys.stderr)
+        sys.exit(2)
+    if not same:
+        print(f"--scores {args.scores}: holds the screening {kept['screening']}, not "
+              f"{screening(args)}: give that screening's command, or another --scores",
+              file=sys.stderr)
+        sys.exit(2)
+    for name, settings in args.variants:
+        other = next((run["settings"] for (variant_name, _), run in runs.items()
+                      if variant_name == name and run["settings"] != settings), None)
+        if other is not None:
+            print(f"--scores {args.scores}: its variant {name!r} ran with {other}, not "
+                  f"{settings}: give it another name, or another --scores", file=sys.stderr)
+            sys.exit(2)
+    return runs
+
+
+def keep_scores(args):
+    """Each done run of this command's variants and seeds into the score file, replacing what it
+    held for that run; written whole to a side file first, so a kill leaves the old one."""
+    if not args.scores:
+        return
+    before = read_scores(args)
+    runs = dict(before)
+    for name, settings in args.variants:
+        for seed in args.seeds:
+            test = result(args.out / name / f"seed_{seed}.json")
+            if not test:
+                continue
+            trained = training_score(args.out / name / f"seed_{seed}", args.last_games)
+            runs[(name, seed)] = {
+                "variant": name, "settings": settings, "seed": seed,
+                "test": {key: test[key] for key in ("mean", "std", "episodes")},
+                "last_games": args.last_games if trained is not None else None,
+                "training": trained, "cpu": cpu_model(),
+                "source": f"run folder {args.out / name / f'seed_{seed}'}"}
+    if runs == before:
+        return
+    ordered = sorted(runs.values(), key=lambda run: (run["variant"], int(run["seed"])))
+    side = args.scores.with_name(args.scores.name + ".part")
+    side.write_text(json.dumps({"screening": screening(args), "runs": ordered}, indent=1) + "\n")
+    side.replace(args.scores)
+
+
+def seeds_of(args, name, kept):
+    """{seed: (test, training score or None, from the score file)} of a variant's done seeds:
+    its run folder where it is here, else the score file's figures."""
+    seeds = {}
+    for seed in args.seeds:
+        test = result(args.out / name / f"seed_{seed}.json")
+        if test:
+            trained = training_score(args.out / name / f"seed_{seed}", args.last_games)
+            seeds[seed] = test, trained, False
+        elif (name, seed) in kept:
+            run = kept[(name, seed)]
+            trained = run["training"] if run.get("last_games") == args.last_games else None
+            seeds[seed] = run["test"], trained, True
+    return seeds
 
 
 def die_with_parent():
@@ -211,32 +300,31 @@ def run_all(args):
                       f"it --common final_eval_episodes=N, or run the same command again",
                       file=sys.stderr)
                 return 1
+            keep_scores(args)
     return 0
 
 
-def report(args):
+def report(args, kept):
     print(f"{args.config}, {args.steps:,} agent steps, seeds {' '.join(map(str, args.seeds))}")
     for name, settings in args.variants:
-        done = {seed: result(args.out / name / f"seed_{seed}.json") for seed in args.seeds}
-        tests = {seed: test for seed, test in done.items() if test}
-        each = ", ".join(f"{test['mean']:.1f} ± {test['std']:.1f} (seed {seed})"
-                         for seed, test in tests.items())
-        pending = [str(seed) for seed, test in done.items() if not test]
+        seeds = seeds_of(args, name, kept)
+        each = ", ".join(f"{test['mean']:.1f} ± {test['std']:.1f} (seed {seed}"
+                         f"{', score file' if filed else ''})"
+                         for seed, (test, _, filed) in seeds.items())
+        pending = [str(seed) for seed in args.seeds if seed not in seeds]
         line = f"{name} [{' '.join(settings) or 'the preset'}]: {each or 'no seed done'}"
-        if len(tests) > 1:
-            line += "; " + over_seeds([test["mean"] for test in tests.values()])
+        if len(seeds) > 1:
+            line += "; " + over_seeds([test["mean"] for test, _, _ in seeds.values()])
         print(line + (f"; not done: seed {', '.join(pending)}" if pending else ""))
         # only the done runs: a run in progress has not played its last games yet
-        trained = {seed: training_score(args.out / name / f"seed_{seed}", args.last_games)
-                   for seed in tests}
-        trained = {seed: score for seed, score in trained.items() if score is not None}
+        trained = {seed: score for seed, (_, score, _) in seeds.items() if score is not None}
         if trained:
             each = ", ".join(f"{score:.1f} (seed {seed})" for seed, score in trained.items())
             line = f"  training, its last {args.last_games} games: {each}"
             print(line + ("; " + over_seeds(list(trained.values())) if len(trained) > 1 else ""))
 
 
-def figure(args, path):
+def figure(args, path, kept):
     """Each variant's done seeds, their tests (dots) and training scores (crosses), and the mean
     of each (a bar); the seeds' spread, which one seed's figure hides, is the point."""
     import matplotlib
@@ -244,12 +332,9 @@ def figure(args, path):
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(args.variants), 3.4))
     for x, (name, _) in enumerate(args.variants):
-        tests = [result(args.out / name / f"seed_{seed}.json") for seed in args.seeds]
-        done = [seed for seed, test in zip(args.seeds, tests) if test]
-        tested = [test["mean"] for test in tests if test]
-        trained = [training_score(args.out / name / f"seed_{seed}", args.last_games)
-                   for seed in done]
-        trained = [score for score in trained if score is not None]
+        seeds = seeds_of(args, name, kept).values()
+        tested = [test["mean"] for test, _, _ in seeds]
+        trained = [score for _, score, _ in seeds if score is not None]
         for offset, values, marker, color, label in (
                 (-0.12, tested, "o", "C0", "final test"),
                 (0.12, trained, "x", "C1", f"last {args.last_games} training games")):
@@ -269,12 +354,15 @@ def figure(args, path):
 
 def main(argv=None):
     args = parse(argv)
+    read_scores(args)  # a wrong score file is refused before any run
     if args.report:
         check_recorded(args, write=False)
     code = 0 if args.report else run_all(args)
-    report(args)
+    keep_scores(args)
+    kept = read_scores(args)
+    report(args, kept)
     if args.figure:
-        print(figure(args, args.figure))
+        print(figure(args, args.figure, kept))
     return code
 
 

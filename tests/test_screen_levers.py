@@ -96,3 +96,46 @@ def test_a_run_without_a_final_test_and_a_changed_screening_are_refused(tmp_path
                      "--common", "final_eval_episodes=0 learn_start=50")
     assert changed.returncode == 2 and "give another --out" in changed.stderr
     assert len(changed.stderr.strip().splitlines()) == 1 and "main.py" not in changed.stdout
+
+
+def test_the_score_file_keeps_a_done_run_whose_folder_is_gone_and_refuses_another_screening(
+        tmp_path):
+    import json
+    import shutil
+    scores = tmp_path / "scores.json"
+    done = screen(tmp_path / "out", "--seeds", "0", "1", "--variant", "base=", "--last-games", "3",
+                  "--scores", str(scores))
+    assert done.returncode == 0, done.stderr
+    kept = json.loads(scores.read_text())
+    assert kept["screening"] == {"config": "cartpole", "steps": 300,
+                                 "common": ["final_eval_episodes=2", "learn_start=50"]}
+    assert [(run["variant"], run["seed"]) for run in kept["runs"]] == [("base", 0), ("base", 1)]
+    test = screen_levers.result(tmp_path / "out" / "base" / "seed_1.json")
+    assert kept["runs"][1]["test"] == {key: test[key] for key in ("mean", "std", "episodes")}
+    assert kept["runs"][1]["cpu"] and kept["runs"][1]["last_games"] == 3
+    training = next(line for line in done.stdout.splitlines() if "training" in line)
+    shutil.rmtree(tmp_path / "out")  # the machine replaced: its run folders lost
+    again = screen(tmp_path / "new", "--seeds", "0", "1", "--variant", "base=", "--report",
+                   "--last-games", "3", "--scores", str(scores))
+    assert again.returncode == 0, again.stderr
+    assert f"{test['mean']:.1f} ± {test['std']:.1f} (seed 1, score file)" in again.stdout
+    assert training in again.stdout.splitlines() and "not done" not in again.stdout
+    other = screen(tmp_path / "new", "--seeds", "0", "--variant", "base=", "--report",
+                   "--last-games", "5", "--scores", str(scores))
+    assert "training" not in other.stdout  # kept at 3 games: no figure at another count
+    for args, says in ((["--steps", "400"], "holds the screening"),
+                       (["--variant", "base=learning_rate=0.002"],
+                        "its variant 'base' ran with []")):
+        refused = subprocess.run(
+            [sys.executable, str(ROOT / "bench" / "screen_levers.py"), "--config", "cartpole",
+             "--steps", "300", "--out", str(tmp_path / "new"), "--common",
+             "final_eval_episodes=2 learn_start=50", "--scores", str(scores),
+             *([] if "--variant" in args else ["--variant", "base="]), *args],
+            capture_output=True, text=True, timeout=600)
+        assert refused.returncode == 2 and says in refused.stderr, refused.stderr
+        assert len(refused.stderr.strip().splitlines()) == 1 and "main.py" not in refused.stdout
+    scores.write_text("{not json")
+    broken = screen(tmp_path / "new", "--variant", "base=", "--scores", str(scores))
+    assert broken.returncode == 2 and "not a score file" in broken.stderr
+    assert scores.read_text() == "{not json"
+    assert not (tmp_path / "new" / "base" / "seed_0").exists()  # refused before any run

@@ -21,8 +21,9 @@ deleted, and the run starts again.
 Run folders are outputs and are not committed, so they do not outlive the machine they ran on;
 a screening that spans sittings on several machines keeps its finished runs' figures in a score
 file (`--scores`, a small JSON in the repo, as BBF and Dopamine publish theirs): every done run
-the command sees goes into it, with the CPU it finished on, and the report takes a seed from the
-score file where its run folder is gone, marked so.
+the command sees goes into it, with the CPU it finished on; a seed it holds is not run again
+(take its entry out to run it again), and the report takes it from there, marked so, where its
+run folder is gone.
 """
 import argparse
 import csv
@@ -129,11 +130,15 @@ def command(args, name, settings, seed):
             f"checkpoint_every={args.checkpoint_every}", *args.common.split(), *settings]
 
 
+def screening(args):
+    """What every run of a score file shares; a variant's own settings are kept with its runs."""
+    return {"config": args.config, "steps": args.steps, "common": args.common.split()}
+
+
 def recorded(args, name, settings):
     """What a variant's runs were started with; a later call that differs is refused, since a
     resumed run keeps its checkpoint's settings and the report would mix two screenings."""
-    return {"config": args.config, "steps": args.steps, "checkpoint_every": args.checkpoint_every,
-            "common": args.common.split(), "settings": settings}
+    return {**screening(args), "checkpoint_every": args.checkpoint_every, "settings": settings}
 
 
 def check_recorded(args, write):
@@ -148,11 +153,6 @@ def check_recorded(args, write):
         elif write:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(wanted) + "\n")
-
-
-def screening(args):
-    """What every run of a score file shares; a variant's own settings are kept with its runs."""
-    return {"config": args.config, "steps": args.steps, "common": args.common.split()}
 
 
 def read_scores(args):
@@ -276,8 +276,11 @@ def run_one(stop, argv, out_file):
 def run_all(args):
     stop = Stop()
     check_recorded(args, write=True)
+    kept = read_scores(args)
     for seed in args.seeds:  # seed-major: a stopped screening has every variant on its seeds
         for name, settings in args.variants:
+            if (name, seed) in kept:
+                continue  # done, here or on a machine whose run folder is gone
             argv = command(args, name, settings, seed)
             if argv is None:
                 continue

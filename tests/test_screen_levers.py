@@ -120,6 +120,10 @@ def test_the_score_file_keeps_a_done_run_whose_folder_is_gone_and_refuses_anothe
     assert again.returncode == 0, again.stderr
     assert f"{test['mean']:.1f} ± {test['std']:.1f} (seed 1, score file)" in again.stdout
     assert training in again.stdout.splitlines() and "not done" not in again.stdout
+    rerun = screen(tmp_path / "new", "--seeds", "0", "1", "--variant", "base=", "--last-games",
+                   "3", "--scores", str(scores))
+    assert rerun.returncode == 0 and "main.py" not in rerun.stdout  # a seed it holds is done
+    assert not (tmp_path / "new" / "base" / "seed_0").exists()
     other = screen(tmp_path / "new", "--seeds", "0", "--variant", "base=", "--report",
                    "--last-games", "5", "--scores", str(scores))
     assert "training" not in other.stdout  # kept at 3 games: no figure at another count

@@ -21,7 +21,8 @@ deleted, and the run starts again.
 Run folders are outputs and are not committed, so they do not outlive the machine they ran on;
 a screening that spans sittings on several machines keeps its finished runs' figures in a score
 file (`--scores`, a small JSON in the repo, as BBF and Dopamine publish theirs): every done run
-the command sees goes into it, with the CPU it finished on; a seed it holds is not run again
+the command runs or finds goes into it, with the CPU of the machine that ran it (--report
+writes nothing); what it holds is never rewritten, a seed it holds is not run again
 (take its entry out to run it again), and the report takes it from there, marked so, where its
 run folder is gone.
 """
@@ -155,16 +156,34 @@ def check_recorded(args, write):
             path.write_text(json.dumps(wanted) + "\n")
 
 
+def number(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def checked(run):
+    """A score file's run as read, or ValueError saying it is not one."""
+    if not (isinstance(run, dict) and isinstance(run.get("variant"), str)
+            and type(run.get("seed")) is int and isinstance(run.get("settings"), list)
+            and isinstance(run.get("test"), dict)
+            and all(number(run["test"].get(key)) for key in ("mean", "std", "episodes"))
+            and (run.get("training") is None or number(run["training"]))
+            and (run.get("last_games") is None or type(run["last_games"]) is int)):
+        raise ValueError(f"not a run (variant, seed, settings, test's mean, std and episodes, "
+                         f"training, last_games): {json.dumps(run)[:120]}")
+    return run
+
+
 def read_scores(args):
-    """The score file's runs, {(variant, seed): run}, [] without a file; one line and exit 2 when
+    """The score file's runs, {(variant, seed): run}, {} without a file; one line and exit 2 when
     it is not a score file or holds another screening (it is left as it is)."""
     if not args.scores or not args.scores.exists():
         return {}
     try:
-        kept = json.loads(args.scores.read_text())
-        runs = {(run["variant"], int(run["seed"])): run for run in kept["runs"]}
-        for run in runs.values():
-            float(run["test"]["mean"]), float(run["test"]["std"]), list(run["settings"])
+        kept, runs = json.loads(args.scores.read_text()), {}
+        for run in map(checked, kept["runs"]):
+            if (run["variant"], run["seed"]) in runs:
+                raise ValueError(f"seed {run['seed']} of {run['variant']!r} is in it twice")
+            runs[(run["variant"], run["seed"])] = run
         same = kept["screening"] == screening(args)
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as error:
         print(f"--scores {args.scores}: not a score file ({type(error).__name__}: {error}); "
@@ -185,31 +204,33 @@ def read_scores(args):
     return runs
 
 
-def keep_scores(args):
-    """Each done run of this command's variants and seeds into the score file, replacing what it
-    held for that run; written whole to a side file first, so a kill leaves the old one."""
-    if not args.scores:
+def keep_scores(args, kept):
+    """Add to kept, and to the score file, each done run here that it does not hold yet (what it
+    holds is never rewritten); the file written whole to a side file first, so a kill leaves the
+    old one."""
+    new = {(name, seed): (settings, result(args.out / name / f"seed_{seed}.json"))
+           for name, settings in args.variants for seed in args.seeds if (name, seed) not in kept}
+    new = {key: value for key, value in new.items() if value[1]}
+    if not args.scores or not new:
         return
-    before = read_scores(args)
-    runs = dict(before)
-    for name, settings in args.variants:
-        for seed in args.seeds:
-            test = result(args.out / name / f"seed_{seed}.json")
-            if not test:
-                continue
-            trained = training_score(args.out / name / f"seed_{seed}", args.last_games)
-            runs[(name, seed)] = {
-                "variant": name, "settings": settings, "seed": seed,
-                "test": {key: test[key] for key in ("mean", "std", "episodes")},
-                "last_games": args.last_games if trained is not None else None,
-                "training": trained, "cpu": cpu_model(),
-                "source": f"run folder {args.out / name / f'seed_{seed}'}"}
-    if runs == before:
-        return
-    ordered = sorted(runs.values(), key=lambda run: (run["variant"], int(run["seed"])))
+    for (name, seed), (settings, test) in new.items():
+        trained = training_score(args.out / name / f"seed_{seed}", args.last_games)
+        kept[(name, seed)] = {
+            "variant": name, "settings": settings, "seed": seed,
+            "test": {key: test[key] for key in ("mean", "std", "episodes")},
+            "last_games": args.last_games if trained is not None else None, "training": trained,
+            "cpu": cpu_model(), "source": f"run folder {args.out / name / f'seed_{seed}'}"}
+    ordered = sorted(kept.values(), key=lambda run: (run["variant"], run["seed"]))
     side = args.scores.with_name(args.scores.name + ".part")
-    side.write_text(json.dumps({"screening": screening(args), "runs": ordered}, indent=1) + "\n")
-    side.replace(args.scores)
+    try:
+        side.write_text(json.dumps({"screening": screening(args), "runs": ordered}, indent=1)
+                        + "\n")
+        side.replace(args.scores)
+    except OSError as error:
+        print(f"--scores {args.scores}: could not write it ({error}); the runs' figures are in "
+              f"their folders: run the same command again once it can be written",
+              file=sys.stderr)
+        sys.exit(1)
 
 
 def seeds_of(args, name, kept):
@@ -273,10 +294,10 @@ def run_one(stop, argv, out_file):
     return code
 
 
-def run_all(args):
+def run_all(args, kept):
     stop = Stop()
     check_recorded(args, write=True)
-    kept = read_scores(args)
+    keep_scores(args, kept)  # runs done before the score file was named
     for seed in args.seeds:  # seed-major: a stopped screening has every variant on its seeds
         for name, settings in args.variants:
             if (name, seed) in kept:
@@ -303,7 +324,7 @@ def run_all(args):
                       f"it --common final_eval_episodes=N, or run the same command again",
                       file=sys.stderr)
                 return 1
-            keep_scores(args)
+            keep_scores(args, kept)
     return 0
 
 
@@ -357,12 +378,10 @@ def figure(args, path, kept):
 
 def main(argv=None):
     args = parse(argv)
-    read_scores(args)  # a wrong score file is refused before any run
+    kept = read_scores(args)  # a wrong score file is refused before any run
     if args.report:
         check_recorded(args, write=False)
-    code = 0 if args.report else run_all(args)
-    keep_scores(args)
-    kept = read_scores(args)
+    code = 0 if args.report else run_all(args, kept)
     report(args, kept)
     if args.figure:
         print(figure(args, args.figure, kept))

@@ -60,7 +60,8 @@ def test_a_variant_that_is_not_name_equals_settings_is_one_line(tmp_path, bad):
 
 
 @pytest.mark.parametrize("bad, says", [(["--last-games", "0"], "--last-games must be positive"),
-                                       (["--figure", "no/such/f.png"], "there is no folder")])
+                                       (["--figure", "no/such/f.png"], "there is no folder"),
+                                       (["--scores", "no/such/s.json"], "there is no folder")])
 def test_a_bad_report_option_is_one_line(tmp_path, bad, says):
     done = screen(tmp_path, "--variant", "base=", "--report", *bad)
     assert done.returncode == 2 and says in done.stderr
@@ -114,6 +115,20 @@ def test_the_score_file_keeps_a_done_run_whose_folder_is_gone_and_refuses_anothe
     assert kept["runs"][1]["test"] == {key: test[key] for key in ("mean", "std", "episodes")}
     assert kept["runs"][1]["cpu"] and kept["runs"][1]["last_games"] == 3
     training = next(line for line in done.stdout.splitlines() if "training" in line)
+    kept["runs"][0]["cpu"] = "recorded elsewhere"  # seed 0: held, so never rewritten
+    del kept["runs"][1]  # seed 1: done here and not held yet
+    scores.write_text(json.dumps(kept))
+    held = scores.read_bytes()
+    looked = screen(tmp_path / "out", "--seeds", "0", "1", "--variant", "base=", "--report",
+                    "--last-games", "3", "--scores", str(scores))
+    assert looked.returncode == 0 and scores.read_bytes() == held  # --report writes nothing
+    added = screen(tmp_path / "out", "--seeds", "0", "1", "--variant", "base=", "--last-games",
+                   "3", "--scores", str(scores))
+    assert added.returncode == 0 and "main.py" not in added.stdout
+    kept = json.loads(scores.read_text())
+    assert [run["cpu"] == "recorded elsewhere" for run in kept["runs"]] == [True, False]
+    assert kept["runs"][1]["test"] == {key: test[key] for key in ("mean", "std", "episodes")}
+    held = scores.read_bytes()
     shutil.rmtree(tmp_path / "out")  # the machine replaced: its run folders lost
     again = screen(tmp_path / "new", "--seeds", "0", "1", "--variant", "base=", "--report",
                    "--last-games", "3", "--scores", str(scores))
@@ -124,6 +139,12 @@ def test_the_score_file_keeps_a_done_run_whose_folder_is_gone_and_refuses_anothe
                    "3", "--scores", str(scores))
     assert rerun.returncode == 0 and "main.py" not in rerun.stdout  # a seed it holds is done
     assert not (tmp_path / "new" / "base" / "seed_0").exists()
+    (tmp_path / "scores.json.part").mkdir()  # the file cannot be written
+    blocked = screen(tmp_path / "new", "--seeds", "2", "--variant", "base=", "--scores",
+                     str(scores))
+    assert blocked.returncode == 1 and "could not write it" in blocked.stderr
+    assert "Traceback" not in blocked.stderr and scores.read_bytes() == held
+    assert screen_levers.result(tmp_path / "new" / "base" / "seed_2.json")  # the run kept
     other = screen(tmp_path / "new", "--seeds", "0", "--variant", "base=", "--report",
                    "--last-games", "5", "--scores", str(scores))
     assert "training" not in other.stdout  # kept at 3 games: no figure at another count
@@ -143,3 +164,28 @@ def test_the_score_file_keeps_a_done_run_whose_folder_is_gone_and_refuses_anothe
     assert broken.returncode == 2 and "not a score file" in broken.stderr
     assert scores.read_text() == "{not json"
     assert not (tmp_path / "new" / "base" / "seed_0").exists()  # refused before any run
+
+
+@pytest.mark.parametrize("change, says", [
+    (lambda runs: runs.append(dict(runs[0])), "is in it twice"),
+    (lambda runs: runs[0]["test"].update(mean="2117.0"), "not a run"),
+    (lambda runs: runs[0].update(seed=0.5), "not a run"),
+    (lambda runs: runs[0].update(training="1.0"), "not a run")])
+def test_a_score_file_that_does_not_hold_runs_is_one_line_and_left_as_it_is(tmp_path, change,
+                                                                             says):
+    import json
+    run = {"variant": "base", "settings": [], "seed": 0, "last_games": 3, "training": 2.0,
+           "test": {"mean": 1.0, "std": 0.0, "episodes": 2}, "cpu": "x", "source": "x"}
+    kept = {"screening": {"config": "cartpole", "steps": 300,
+                          "common": ["final_eval_episodes=2", "learn_start=50"]}, "runs": [run]}
+    scores = tmp_path / "scores.json"
+    scores.write_text(json.dumps(kept))
+    good = screen(tmp_path / "out", "--seeds", "0", "--variant", "base=", "--report",
+                  "--last-games", "3", "--scores", str(scores))
+    assert "1.0 ± 0.0 (seed 0, score file)" in good.stdout and "2.0 (seed 0)" in good.stdout
+    change(kept["runs"])
+    scores.write_text(json.dumps(kept))
+    bad = screen(tmp_path / "out", "--seeds", "0", "--variant", "base=", "--scores", str(scores))
+    assert bad.returncode == 2 and "not a score file" in bad.stderr and says in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and "main.py" not in bad.stdout
+    assert scores.read_text() == json.dumps(kept)

@@ -179,18 +179,18 @@ def read_scores(args):
     if not args.scores or not args.scores.exists():
         return {}
     try:
-        kept, runs = json.loads(args.scores.read_text()), {}
-        for run in map(checked, kept["runs"]):
+        held, runs = json.loads(args.scores.read_text()), {}
+        for run in map(checked, held["runs"]):
             if (run["variant"], run["seed"]) in runs:
                 raise ValueError(f"seed {run['seed']} of {run['variant']!r} is in it twice")
             runs[(run["variant"], run["seed"])] = run
-        same = kept["screening"] == screening(args)
+        same = held["screening"] == screening(args)
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as error:
         print(f"--scores {args.scores}: not a score file ({type(error).__name__}: {error}); "
               f"give the file this command wrote, or a new path", file=sys.stderr)
         sys.exit(2)
     if not same:
-        print(f"--scores {args.scores}: holds the screening {kept['screening']}, not "
+        print(f"--scores {args.scores}: holds the screening {held['screening']}, not "
               f"{screening(args)}: give that screening's command, or another --scores",
               file=sys.stderr)
         sys.exit(2)
@@ -208,10 +208,12 @@ def keep_scores(args, kept):
     """Add to kept, and to the score file, each done run here that it does not hold yet (what it
     holds is never rewritten); the file written whole to a side file first, so a kill leaves the
     old one."""
+    if not args.scores:
+        return
     new = {(name, seed): (settings, result(args.out / name / f"seed_{seed}.json"))
            for name, settings in args.variants for seed in args.seeds if (name, seed) not in kept}
     new = {key: value for key, value in new.items() if value[1]}
-    if not args.scores or not new:
+    if not new:
         return
     for (name, seed), (settings, test) in new.items():
         trained = training_score(args.out / name / f"seed_{seed}", args.last_games)

@@ -151,12 +151,8 @@ def test_the_score_file_keeps_a_done_run_whose_folder_is_gone_and_refuses_anothe
     for args, says in ((["--steps", "400"], "holds the screening"),
                        (["--variant", "base=learning_rate=0.002"],
                         "its variant 'base' ran with []")):
-        refused = subprocess.run(
-            [sys.executable, str(ROOT / "bench" / "screen_levers.py"), "--config", "cartpole",
-             "--steps", "300", "--out", str(tmp_path / "new"), "--common",
-             "final_eval_episodes=2 learn_start=50", "--scores", str(scores),
-             *([] if "--variant" in args else ["--variant", "base="]), *args],
-            capture_output=True, text=True, timeout=600)
+        refused = screen(tmp_path / "new", "--scores", str(scores),  # the last --steps counts
+                         *([] if "--variant" in args else ["--variant", "base="]), *args)
         assert refused.returncode == 2 and says in refused.stderr, refused.stderr
         assert len(refused.stderr.strip().splitlines()) == 1 and "main.py" not in refused.stdout
     scores.write_text("{not json")
